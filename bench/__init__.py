@@ -1,0 +1,3 @@
+"""btbench: compare ways of composing sub-controllers inside behavior trees."""
+
+__version__ = "0.1.0"

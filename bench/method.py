@@ -1,0 +1,99 @@
+"""The method plugin interface: how the controllers of a task are produced.
+
+A method states its rules once and every backend applies them (DESIGN.md, "Method"):
+- `boundary_value`: v_plus of a forward crossing in the Restriction (Definition 2);
+- `cooperative_weight`: eta of a cooperative actor objective eta * Q_own + (1 - eta) * Q_next,
+  or None for a plain actor;
+- `monolithic`: one controller for the whole task instead of one per region.
+Regions are always solved from the last to the first (Lemma 3), so `boundary_value` can read the
+values of the regions after the current one.
+
+A plugin is one class with a `name`, a `Params` dataclass whose fields are documented and
+validated in `__post_init__`, and these rules. Register it in the entry-point group
+`btbench.methods`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from collections.abc import Callable, Mapping
+from typing import Any, ClassVar
+
+import numpy as np
+
+from btbench.errors import ParameterError
+
+
+@dataclasses.dataclass(frozen=True)
+class NoParams:
+    """This method has no parameters."""
+
+
+NextValue = Callable[[], np.ndarray]
+
+
+def param(default: Any, doc: str) -> Any:
+    """A declared method parameter: its default and a one-line description."""
+    return dataclasses.field(default=default, metadata={"doc": doc})
+
+
+class Method:
+    name: ClassVar[str]
+    Params: ClassVar[type] = NoParams
+    monolithic: ClassVar[bool] = False
+
+    def __init__(self, params: Any = None) -> None:
+        self.params = params if isinstance(params, self.Params) else make_params(self, params)
+
+    def boundary_value(self, completion_reward: float, next_value: NextValue) -> np.ndarray | float:
+        """v_plus(s') of the states s' a region's forward crossings reach.
+
+        `completion_reward` is the task's local completion reward; `next_value()` gives
+        gamma * v(s') from the value estimate of the region that contains s'.
+        """
+        raise NotImplementedError
+
+    def cooperative_weight(self) -> float | None:
+        return None
+
+    def describe(self) -> str:
+        return (self.__doc__ or self.name).strip().splitlines()[0]
+
+
+def make_params(method: type[Method] | Method, raw: Mapping[str, Any] | None) -> Any:
+    """Build a method's Params from a suite's table, naming any bad key or value."""
+    cls = method.Params
+    raw = dict(raw or {})
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(raw) - set(fields))
+    if unknown:
+        accepted = sorted(fields) or "none"
+        raise ParameterError(
+            f"method {method.name!r} has no parameter {unknown[0]!r}; accepted: {accepted}"
+        )
+    hints = typing.get_type_hints(cls)
+    for key, value in raw.items():
+        expected = hints[key]
+        if expected is float and isinstance(value, int) and not isinstance(value, bool):
+            raw[key] = float(value)
+        elif expected in (int, float, str, bool) and not isinstance(value, expected):
+            raise ParameterError(
+                f"method {method.name!r}: parameter {key!r} must be {expected.__name__}, "
+                f"got {value!r}"
+            )
+    try:
+        return cls(**raw)
+    except ParameterError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"method {method.name!r}: {exc}") from exc
+
+
+def describe_params(method: type[Method]) -> list[tuple[str, str, Any, str]]:
+    """(name, type, default, doc) of each declared parameter, for `btbench list`."""
+    hints = typing.get_type_hints(method.Params)
+    return [
+        (f.name, hints[f.name].__name__, f.default, f.metadata.get("doc", ""))
+        for f in dataclasses.fields(method.Params)
+    ]

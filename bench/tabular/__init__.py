@@ -1,0 +1,1 @@
+"""Exact dynamic-programming backend for finite MDPs (the grid-rooms tasks)."""

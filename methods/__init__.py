@@ -1,0 +1,1 @@
+"""Built-in method plugins, one file each; registered through the `btbench.methods` group."""

@@ -1,0 +1,1 @@
+"""Built-in task families; registered through the `btbench.tasks` entry-point group."""
