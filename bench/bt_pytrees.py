@@ -54,7 +54,9 @@ class PyTreesBT:
         if isinstance(node, Condition | Action):
             return _Leaf(node, self._state)
         composite = (
-            py_trees.composites.Sequence if isinstance(node, Sequence) else py_trees.composites.Selector
+            py_trees.composites.Sequence
+            if isinstance(node, Sequence)
+            else py_trees.composites.Selector
         )
         assert isinstance(node, Sequence | Fallback)
         children = [self._convert(child) for child in node.children]

@@ -99,6 +99,22 @@ def greedy(q: np.ndarray) -> np.ndarray:
     return np.argmax(q >= best - TIE_TOLERANCE, axis=0)
 
 
+def trajectory(
+    mdp: FiniteMDP,
+    policy: np.ndarray,
+    state: int,
+    stop: np.ndarray | None = None,
+    max_steps: int = 10_000,
+) -> list[int]:
+    """States visited from `state` until a terminal (or `stop`) state, taking the most likely
+    successor at each step (the exact path where moves are deterministic)."""
+    stop = mdp.terminal if stop is None else stop | mdp.terminal
+    path = [state]
+    while not stop[path[-1]] and len(path) <= max_steps:
+        path.append(int(mdp.P[policy[path[-1]], path[-1]].argmax()))
+    return path
+
+
 def policy_matrix(mdp: FiniteMDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Transition matrix P_pi (S, S) and expected reward r_pi (S,) of a deterministic policy."""
     states = np.arange(mdp.n_states)

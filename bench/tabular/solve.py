@@ -64,7 +64,7 @@ def check_optimal_flow(task: TabularTask, given: dict[int, np.ndarray] | None = 
     v_star, q_star = optimum(task, given)
     optimal = (q_star >= v_star - TIE_TOLERANCE) & allowed.T  # (A, S)
     successor_region = np.where(task.region >= 0, task.region, np.iinfo(np.int64).max)
-    backward = ((task.mdp.P > 0) & (successor_region[None, None, :] < task.region[None, :, None]))
+    backward = (task.mdp.P > 0) & (successor_region[None, None, :] < task.region[None, :, None])
     forward_optimal = (optimal & ~backward.any(axis=2)).any(axis=0)
     bad = np.flatnonzero(~forward_optimal & ~task.mdp.terminal)
     if bad.size:
@@ -79,7 +79,9 @@ def check_optimal_flow(task: TabularTask, given: dict[int, np.ndarray] | None = 
         )
 
 
-def boundary_values(task: TabularTask, region: int, forward_value: np.ndarray | float) -> np.ndarray:
+def boundary_values(
+    task: TabularTask, region: int, forward_value: np.ndarray | float
+) -> np.ndarray:
     """v_plus over all states for the restriction of `region` (eqs. (7)-(8))."""
     v_plus = np.zeros(task.mdp.n_states)
     forward = task.region > region

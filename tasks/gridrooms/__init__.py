@@ -13,7 +13,15 @@ from __future__ import annotations
 
 from btbench.bt import BT, Action, Condition, Fallback, Node, Sequence
 from btbench.task import GivenController, TabularTask
-from btbench.tasks.gridrooms.grid import AT_GOAL, LAYER, ROOM, Grid, Layer, build_grid, wall_follower
+from btbench.tasks.gridrooms.grid import (
+    AT_GOAL,
+    LAYER,
+    ROOM,
+    Grid,
+    Layer,
+    build_grid,
+    wall_follower,
+)
 
 # A backward crossing costs more than any path in these maps: the practical v_plus = -inf.
 FAILURE_REWARD = -1000.0

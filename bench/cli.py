@@ -1,0 +1,88 @@
+"""The `btbench` command: list, run, report."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from btbench import registry, report, runner, suite
+from btbench.errors import BtbenchError
+from btbench.method import describe_params
+
+DEFAULT_RESULTS = Path("results") / "runs"
+
+
+def _list(args: argparse.Namespace) -> int:
+    print("methods:")
+    for name in registry.method_names():
+        cls = registry.method_class(name)
+        print(f"  {name:<20} {cls().describe()}")
+        for pname, ptype, default, doc in describe_params(cls):
+            print(f"  {'':<20}   {pname} ({ptype}, default {default}): {doc}")
+    print("tasks:")
+    for name in registry.task_names():
+        task = registry.task(name)
+        given = ", ".join(sorted(task.given_controllers))
+        extra = f" [given controllers: {given}]" if given else ""
+        print(f"  {name:<20} {task.description}{extra}")
+    print("suites:")
+    for name, path in sorted(suite.builtin_suites().items()):
+        print(f"  {name:<20} {suite.load(str(path)).description}")
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    loaded = suite.load(args.suite)
+    out = Path(args.out) if args.out else DEFAULT_RESULTS / loaded.name
+    t0 = time.perf_counter()
+    results = runner.run_suite(loaded, out, tier=args.tier, workers=args.workers)
+    seconds = time.perf_counter() - t0
+    done = sum(r.status == "complete" for r in results)
+    skipped = sum(r.status == "skipped" for r in results)
+    failed = [r for r in results if r.status == "failed"]
+    print(
+        f"{loaded.name} [{args.tier}]: {len(results)} runs: {done} completed now, "
+        f"{skipped} already complete, {len(failed)} failed; {seconds:.1f} s -> {out}"
+    )
+    for r in failed:
+        print(f"failed: {r.cell.path}: {r.error}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    made = report.write(Path(args.run_dir), Path(args.out) if args.out else None)
+    print(made.markdown.read_text())
+    print(f"wrote {made.markdown}, {made.csv} and {len(made.figures)} figures")
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="btbench", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser("list", help="methods, tasks and suites").set_defaults(func=_list)
+    run = sub.add_parser("run", help="run a suite (a built-in name or a .toml file)")
+    run.add_argument("suite")
+    run.add_argument("--tier", default="smoke", choices=suite.TIERS)
+    run.add_argument("--out", help=f"sweep folder (default {DEFAULT_RESULTS}/SUITE); reruns resume")
+    run.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPUs)")
+    run.set_defaults(func=_run)
+    rep = sub.add_parser("report", help="tables and figures from finished runs")
+    rep.add_argument("run_dir")
+    rep.add_argument("--out", help="where to write (default: RUN_DIR)")
+    rep.set_defaults(func=_report)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except BtbenchError as exc:
+        print(f"btbench: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""Run folders: manifest.json plus parquet tables, written so that a half-written run is never
+mistaken for a finished one.
+
+A run is written into `<run>.partial/` and renamed to `<run>/` only after its manifest says
+`"status": "complete"`; a run that raised keeps its folder with `"status": "failed"` and the
+error, so a resumed sweep redoes it and a report skips it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+MANIFEST = "manifest.json"
+COMPLETE = "complete"
+FAILED = "failed"
+RUNNING = "running"
+_PACKAGES = ("btbench", "numpy", "pandas", "pyarrow", "matplotlib", "py_trees")
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in _PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def git_sha() -> str:
+    try:
+        root = Path(__file__).resolve().parent
+        sha = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        return sha + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def machine() -> dict[str, Any]:
+    return {
+        "platform": platform.platform(),
+        "processor": platform.machine(),
+        "cpus": os.cpu_count(),
+        "python_executable": sys.executable,
+    }
+
+
+def read_manifest(run_dir: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads((run_dir / MANIFEST).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def is_complete(run_dir: Path) -> bool:
+    manifest = read_manifest(run_dir)
+    return manifest is not None and manifest.get("status") == COMPLETE
+
+
+def complete_runs(root: Path) -> list[Path]:
+    """Finished run folders at or below `root`, in a stable order."""
+    return sorted(p.parent for p in Path(root).rglob(MANIFEST) if is_complete(p.parent))
+
+
+class RunWriter:
+    """Writes one run folder; `finish` makes it visible as complete, `fail` as failed."""
+
+    def __init__(self, run_dir: Path, manifest: dict[str, Any]) -> None:
+        self.final = Path(run_dir)
+        self.partial = self.final.with_name(self.final.name + ".partial")
+        shutil.rmtree(self.partial, ignore_errors=True)
+        self.partial.mkdir(parents=True)
+        self.manifest = {**manifest, "status": RUNNING}
+        self._write_manifest()
+
+    def table(self, name: str, frame: pd.DataFrame) -> None:
+        frame.to_parquet(self.partial / f"{name}.parquet", index=False)
+
+    def _write_manifest(self) -> None:
+        tmp = self.partial / (MANIFEST + ".tmp")
+        tmp.write_text(json.dumps(self.manifest, indent=2, sort_keys=True, default=str))
+        os.replace(tmp, self.partial / MANIFEST)
+
+    def _publish(self) -> None:
+        if self.final.exists():
+            shutil.rmtree(self.final)
+        os.replace(self.partial, self.final)
+
+    def finish(self, **fields: Any) -> Path:
+        self.manifest.update(fields, status=COMPLETE)
+        self._write_manifest()
+        self._publish()
+        return self.final
+
+    def fail(self, error: str, **fields: Any) -> Path:
+        self.manifest.update(fields, status=FAILED, error=error)
+        self._write_manifest()
+        self._publish()
+        return self.final

@@ -1,0 +1,199 @@
+"""Suite files (TOML): tasks x configurations x seeds, expanded into cells (runs)."""
+
+from __future__ import annotations
+
+import itertools
+import re
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from btbench import registry
+from btbench.errors import BtbenchError, SpecError
+
+TIERS = ("smoke", "nightly", "paper")
+_SUITE_KEYS = {"name", "description", "tasks", "seeds", "configuration", "tiers"}
+_CONFIG_KEYS = {"name", "method", "params", "sweep", "given", "tasks"}
+
+
+@dataclass(frozen=True)
+class Configuration:
+    """A method with its parameters and given controllers (e.g. the paper's pi_A..pi_E)."""
+
+    name: str
+    method: str
+    params: dict[str, Any] = field(default_factory=dict)
+    given: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run: a task, a configuration and a seed at a budget tier."""
+
+    suite: str
+    task: str
+    configuration: Configuration
+    seed: int
+    tier: str
+    budget: dict[str, Any]
+
+    @property
+    def path(self) -> Path:
+        """Run folder relative to the sweep folder."""
+        return Path(self.task) / slug(self.configuration.name) / f"seed-{self.seed}"
+
+    def to_dict(self) -> dict[str, Any]:
+        c = self.configuration
+        return {
+            "suite": self.suite,
+            "task": self.task,
+            "configuration": c.name,
+            "method": c.method,
+            "params": c.params,
+            "given": list(c.given),
+            "seed": self.seed,
+            "tier": self.tier,
+            "budget": self.budget,
+        }
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    description: str
+    source: str
+    cells_by_task: dict[str, list[Configuration]]
+    seeds: tuple[int, ...]
+    tiers: dict[str, dict[str, Any]]
+
+    def cells(self, tier: str = "smoke") -> list[Cell]:
+        if tier not in TIERS:
+            raise SpecError(f"unknown tier {tier!r}; tiers: {', '.join(TIERS)}")
+        budget = self.tiers.get(tier, {})
+        return [
+            Cell(self.name, task, config, seed, tier, budget)
+            for task, configs in self.cells_by_task.items()
+            for config in configs
+            for seed in self.seeds
+        ]
+
+
+def slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9.+-]+", "_", text).strip("_")
+
+
+def builtin_suites() -> dict[str, Path]:
+    folder = resources.files("btbench") / "suites"
+    return {Path(p.name).stem: Path(str(p)) for p in folder.iterdir() if p.name.endswith(".toml")}
+
+
+def resolve(name_or_path: str) -> Path:
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise SpecError(f"suite file {name_or_path!r} does not exist")
+        return path
+    suites = builtin_suites()
+    if name_or_path not in suites:
+        raise SpecError(
+            f"unknown suite {name_or_path!r}; built-in suites: {', '.join(sorted(suites))} "
+            "(or give a path to a .toml file)"
+        )
+    return suites[name_or_path]
+
+
+def load(name_or_path: str) -> Suite:
+    path = resolve(name_or_path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"suite {path}: malformed TOML: {exc}") from exc
+    return parse(data, source=str(path))
+
+
+def parse(data: dict[str, Any], source: str = "<suite>") -> Suite:
+    def fail(message: str) -> SpecError:
+        return SpecError(f"suite {source}: {message}")
+
+    unknown = sorted(set(data) - _SUITE_KEYS)
+    if unknown:
+        raise fail(f"unknown key {unknown[0]!r}; accepted: {sorted(_SUITE_KEYS)}")
+    name = _typed(data, "name", str, fail)
+    tasks = _typed(data, "tasks", list, fail)
+    seeds = data.get("seeds", [0])
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        raise fail(f"'seeds' must be a non-empty list of integers, got {seeds!r}")
+    tiers = data.get("tiers", {})
+    if not isinstance(tiers, dict) or set(tiers) - set(TIERS):
+        raise fail(f"'tiers' must be a table with keys among {list(TIERS)}")
+    known_tasks = registry.task_names()
+    for task in tasks:
+        if task not in known_tasks:
+            raise fail(f"unknown task {task!r}; known tasks: {', '.join(known_tasks)}")
+    raw_configs = data.get("configuration")
+    if not isinstance(raw_configs, list) or not raw_configs:
+        raise fail("needs at least one [[configuration]] table")
+    by_task: dict[str, list[Configuration]] = {task: [] for task in tasks}
+    for raw in raw_configs:
+        for task_name, config in _expand(raw, tasks, fail):
+            if any(c.name == config.name for c in by_task[task_name]):
+                raise fail(f"configuration name {config.name!r} is used twice")
+            by_task[task_name].append(config)
+    return Suite(
+        name=name,
+        description=data.get("description", ""),
+        source=source,
+        cells_by_task=by_task,
+        seeds=tuple(seeds),
+        tiers=tiers,
+    )
+
+
+def _typed(data: dict[str, Any], key: str, kind: type, fail: Any) -> Any:
+    if key not in data:
+        raise fail(f"missing key {key!r}")
+    if not isinstance(data[key], kind):
+        raise fail(f"{key!r} must be a {kind.__name__}, got {data[key]!r}")
+    return data[key]
+
+
+def _expand(raw: Any, tasks: list[str], fail: Any) -> list[tuple[str, Configuration]]:
+    """One [[configuration]] table -> (task, configuration) pairs, with sweeps expanded."""
+    if not isinstance(raw, dict):
+        raise fail("each [[configuration]] must be a table")
+    unknown = sorted(set(raw) - _CONFIG_KEYS)
+    if unknown:
+        raise fail(f"configuration: unknown key {unknown[0]!r}; accepted: {sorted(_CONFIG_KEYS)}")
+    method_name = _typed(raw, "method", str, fail)
+    name = raw.get("name", method_name)
+    method = registry.method_class(method_name)
+    params = raw.get("params", {})
+    sweep = raw.get("sweep", {})
+    if not isinstance(params, dict) or not isinstance(sweep, dict):
+        raise fail(f"configuration {name!r}: 'params' and 'sweep' must be tables")
+    if not all(isinstance(v, list) and v for v in sweep.values()):
+        raise fail(f"configuration {name!r}: each sweep entry must be a non-empty list")
+    given = tuple(raw.get("given", ()))
+    config_tasks = raw.get("tasks", tasks)
+    for task in config_tasks:
+        if task not in tasks:
+            raise fail(f"configuration {name!r} names task {task!r}, not in the suite's tasks")
+    points = [
+        dict(zip(sweep, values, strict=True)) for values in itertools.product(*sweep.values())
+    ]
+    out: list[tuple[str, Configuration]] = []
+    for point in points:
+        merged = {**params, **point}
+        label = name + "".join(f" {k}={v}" for k, v in point.items())
+        try:
+            method(merged)  # validates names, types and ranges now, before anything runs
+            for task in config_tasks:
+                registry.task(task).given(given)
+        except BtbenchError as exc:
+            raise fail(f"configuration {label!r}: {exc}") from None
+        out.extend(
+            (task, Configuration(label, method_name, merged, given)) for task in config_tasks
+        )
+    return out

@@ -1,0 +1,42 @@
+"""Method plugins: declared parameters, validation and registration."""
+
+import pytest
+
+from btbench import registry
+from btbench.errors import ParameterError, PluginError
+from btbench.method import describe_params
+
+
+def test_built_in_methods_and_tasks_are_registered_through_entry_points():
+    assert {"local", "vf-chained", "cooperative-critic", "single"} <= set(registry.method_names())
+    assert "gridrooms-fig1-a" in registry.task_names()
+
+
+def test_unknown_plugins_name_the_known_ones():
+    with pytest.raises(PluginError, match="unknown method 'nope'.*vf-chained"):
+        registry.method_class("nope")
+    with pytest.raises(PluginError, match="unknown task 'nope'.*gridrooms-seven"):
+        registry.task("nope")
+
+
+@pytest.mark.parametrize("eta", [-0.1, 1.5])
+def test_eta_outside_the_unit_interval_is_rejected(eta):
+    with pytest.raises(ParameterError, match=r"eta must be in \[0, 1\]"):
+        registry.method_class("cooperative-critic")({"eta": eta})
+
+
+def test_parameters_are_checked_by_name_and_type():
+    ccp = registry.method_class("cooperative-critic")
+    assert ccp({"eta": 1}).params.eta == 1.0
+    with pytest.raises(ParameterError, match="no parameter 'beta'"):
+        ccp({"beta": 0.5})
+    with pytest.raises(ParameterError, match="must be float"):
+        ccp({"eta": "high"})
+    with pytest.raises(ParameterError, match="no parameter 'eta'; accepted: none"):
+        registry.method_class("local")({"eta": 0.5})
+
+
+def test_declared_parameters_are_listed_with_docs():
+    ((name, kind, default, doc),) = describe_params(registry.method_class("cooperative-critic"))
+    assert (name, kind, default) == ("eta", "float", 0.5)
+    assert "cooperative ratio" in doc
