@@ -4,9 +4,11 @@ A method states its rules once and every backend applies them (DESIGN.md, "Metho
 - `boundary_value`: v_plus of a forward crossing in the Restriction (Definition 2);
 - `cooperative_weight`: eta of a cooperative actor objective eta * Q_own + (1 - eta) * Q_next,
   or None for a plain actor;
-- `monolithic`: one controller for the whole task instead of one per region.
-Regions are always solved from the last to the first (Lemma 3), so `boundary_value` can read the
-values of the regions after the current one.
+- `monolithic`: one controller for the whole task instead of one per region;
+- `trains_backwards`: the boundary value reads the next regions' values, so a learning backend
+  trains regions one at a time from the last to the first (Lemma 3) instead of all at once.
+The tabular backend always solves regions from the last to the first, so `boundary_value` can
+read the values of the regions after the current one.
 
 A plugin is one class with a `name`, a `Params` dataclass whose fields are documented and
 validated in `__post_init__`, and these rules. Register it in the entry-point group
@@ -42,6 +44,7 @@ class Method:
     name: ClassVar[str]
     Params: ClassVar[type] = NoParams
     monolithic: ClassVar[bool] = False
+    trains_backwards: ClassVar[bool] = False
 
     def __init__(self, params: Any = None) -> None:
         self.params = params if isinstance(params, self.Params) else make_params(self, params)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from btbench import plots
+from btbench import plots, registry, report_env
 from btbench.errors import SpecError
 from btbench.storage import complete_runs, read_manifest
 from btbench.suite import slug
@@ -46,7 +46,9 @@ def collect(root: Path) -> tuple[pd.DataFrame, dict[tuple[str, str, int], Path]]
             continue
         metrics = pd.read_parquet(metrics_path).iloc[0].to_dict()
         row = {k: config[k] for k in KEYS} | metrics
+        row["given"] = ",".join(config.get("given", []))
         row["seconds"] = manifest.get("timings", {}).get("seconds")
+        row["folder"] = str(run_dir)
         rows.append(row)
         folders[(config["task"], config["configuration"], config["seed"])] = run_dir
     return pd.DataFrame(rows), folders
@@ -87,18 +89,47 @@ def write(root: Path, out: Path | None = None) -> Report:
     title = f"suite {sweep['suite']}, tier {sweep['tier']}" if sweep else str(root)
     parts = [f"# btbench report: {title}", ""]
     metric_columns = [c for c, _ in TABULAR_COLUMNS]
+    env_figures: list[Path] = []
     for task, rows in table.groupby("task", sort=True):
-        # Tabular runs are exact and seed-free: the mean over seeds is the value.
-        per_config = rows.groupby("configuration", sort=False)[metric_columns].mean().reset_index()
-        parts += [f"## {task}", "", markdown_table(per_config, TABULAR_COLUMNS), ""]
-        parts += _best_sweep_points(rows)
+        parts += [f"## {task}", ""]
+        if "optimal_return" in rows and rows["optimal_return"].notna().all():
+            # Tabular runs are exact and seed-free: the mean over seeds is the value.
+            per_config = rows.groupby("configuration", sort=False)[metric_columns].mean()
+            parts += [markdown_table(per_config.reset_index(), TABULAR_COLUMNS), ""]
+            parts += _best_sweep_points(rows)
+        else:
+            lines, drawn = _env_section(str(task), rows, out / "figures")
+            parts += lines
+            env_figures += drawn
     markdown = out / "report.md"
     csv = out / "report.csv"
     table.to_csv(csv, index=False)
-    figures = _figures(folders, out / "figures")
+    figures = _figures(folders, out / "figures") + env_figures
     parts += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figures]
     markdown.write_text("\n".join(parts) + "\n")
     return Report(markdown=markdown, csv=csv, figures=figures, table=table)
+
+
+def _env_section(task: str, rows: pd.DataFrame, figures: Path) -> tuple[list[str], list[Path]]:
+    runs = [
+        report_env.Run(
+            configuration=row.configuration,
+            method=row.method,
+            given=tuple(g for g in row.given.split(",") if g),
+            seed=int(row.seed),
+            folder=Path(row.folder),
+        )
+        for row in rows.itertuples()
+    ]
+    loaded = registry.task(task)
+    lines, drawn = report_env.section(task, runs, loaded.probe_layouts, figures)
+    picture, why = report_env.scene(task, loaded.env_id, figures / f"{slug(task)}_scene.png")
+    if picture is None:
+        print(why)
+        lines.append(f"({why})")
+    else:
+        drawn.append(picture)
+    return lines + [""], drawn
 
 
 def _sweep_info(root: Path) -> dict:
@@ -131,6 +162,8 @@ def _figures(folders: dict[tuple[str, str, int], Path], where: Path) -> list[Pat
     by_task: dict[str, dict[str, pd.DataFrame]] = {}
     for (task, config, _seed), run_dir in sorted(folders.items(), key=lambda kv: kv[0][2]):
         if "=" in config or config in by_task.get(task, {}):
+            continue
+        if not (run_dir / "values.parquet").exists():
             continue
         values = pd.read_parquet(run_dir / "values.parquet")
         if plots.is_grid(values):

@@ -29,13 +29,26 @@ from btbench.suite import Cell, Suite
 SWEEP_FILE = "sweep.json"
 
 
-def _tabular(task: Any, method: Any, cell: Cell) -> dict[str, Any]:
+def _tabular(task: Any, method: Any, cell: Cell, folder: Path) -> dict[str, Any]:
     from btbench.tabular.run import run
 
     return run(task, method, cell.configuration.given)
 
 
-BACKENDS: dict[str, Callable[[Any, Any, Cell], dict[str, Any]]] = {"tabular": _tabular}
+def _sb3(task: Any, method: Any, cell: Cell, folder: Path) -> dict[str, Any]:
+    import torch
+
+    from btbench.sb3.run import run
+
+    torch.set_num_threads(1)  # one core per run; runs go in parallel instead
+    return run(task, method, cell.configuration.given, cell.budget, cell.seed, folder)
+
+
+# Imported lazily: a tabular suite never loads torch.
+BACKENDS: dict[str, Callable[[Any, Any, Cell, Path], dict[str, Any]]] = {
+    "tabular": _tabular,
+    "sb3": _sb3,
+}
 
 
 @dataclass(frozen=True)
@@ -76,7 +89,7 @@ def execute(cell: Cell, run_dir: Path) -> CellResult:
         backend = BACKENDS.get(task.backend)
         if backend is None:
             raise SpecError(f"task {cell.task!r} needs backend {task.backend!r}, not available")
-        for name, frame in backend(task, method, cell).items():
+        for name, frame in backend(task, method, cell, writer.partial).items():
             writer.table(name, frame)
         writer.finish(timings=timings())
         return CellResult(cell, COMPLETE, time.perf_counter() - t0)

@@ -71,12 +71,13 @@ class Suite:
     def cells(self, tier: str = "smoke") -> list[Cell]:
         if tier not in TIERS:
             raise SpecError(f"unknown tier {tier!r}; tiers: {', '.join(TIERS)}")
-        budget = self.tiers.get(tier, {})
+        budget = dict(self.tiers.get(tier, {}))
+        seeds = budget.pop("seeds", self.seeds)  # a tier may run fewer (or more) seeds
         return [
             Cell(self.name, task, config, seed, tier, budget)
             for task, configs in self.cells_by_task.items()
             for config in configs
-            for seed in self.seeds
+            for seed in seeds
         ]
 
 
@@ -128,6 +129,10 @@ def parse(data: dict[str, Any], source: str = "<suite>") -> Suite:
     tiers = data.get("tiers", {})
     if not isinstance(tiers, dict) or set(tiers) - set(TIERS):
         raise fail(f"'tiers' must be a table with keys among {list(TIERS)}")
+    for tier, budget in tiers.items():
+        tier_seeds = budget.get("seeds", [0])
+        if not tier_seeds or not all(isinstance(s, int) for s in tier_seeds):
+            raise fail(f"tiers.{tier}.seeds must be a non-empty list of integers")
     known_tasks = registry.task_names()
     for task in tasks:
         if task not in known_tasks:

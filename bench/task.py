@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -93,16 +95,80 @@ class TabularTask:
 
     def given(self, names: list[str] | tuple[str, ...]) -> dict[int, np.ndarray]:
         """Region index -> policy for the named given controllers."""
-        out: dict[int, np.ndarray] = {}
-        for name in names:
-            if name not in self.given_controllers:
-                raise SpecError(
-                    f"task {self.name!r} has no given controller {name!r}; "
-                    f"it has {sorted(self.given_controllers) or 'none'}"
-                )
-            controller = self.given_controllers[name]
-            region = self.region_order.index(controller.action)
-            if region in out:
-                raise SpecError(f"two given controllers for action {controller.action!r}")
-            out[region] = controller.policy
-        return out
+        chosen = select_given(self.name, self.given_controllers, self.region_order, names)
+        return {region: controller.policy for region, controller in chosen.items()}
+
+
+@dataclass(frozen=True)
+class EnvGivenController:
+    """A hand-written policy for one region of an env task: a batch of observations in,
+    a batch of actions out (Lemma 2; the paper's Push (Manual))."""
+
+    action: str
+    act: Callable[[np.ndarray], np.ndarray]
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class EnvTask:
+    """A task whose full MDP P0 is a gymnasium env, solved by a learning backend.
+
+    `make_batch(n)` gives a batched core of n episodes (arrays in, arrays out; see
+    btbench.sb3.vec_env.BatchVecEnv); its step info carries what `region_rewards` need. The BT
+    reads observations. `region_rewards[action](info)` is the per-step reward while that action
+    runs, before completion and failure rewards (the paper's Table I); the global reward for
+    "accumulated reward" is the core's own reward.
+    """
+
+    name: str
+    description: str
+    env_id: str
+    make_batch: Callable[[int], Any]
+    bt: BT
+    region_order: tuple[str, ...]
+    region_rewards: dict[str, Callable[[dict[str, np.ndarray]], np.ndarray]]
+    probe_observations: Callable[[], np.ndarray]
+    probe_layouts: int = 1  # probe states come in this many equal groups (for the CI)
+    gamma: float = 0.99
+    success_reward: float = 1.0
+    failure_reward: float = -1.0
+    local_completion_reward: float = 1.0
+    given_controllers: dict[str, EnvGivenController] = field(default_factory=dict)
+    backend: str = "sb3"
+
+    def __post_init__(self) -> None:
+        order = check_region_order(self.bt, self.region_order)
+        if set(self.region_rewards) != set(self.region_order):
+            raise SpecError(f"{self.name}: region_rewards must name each region exactly once")
+        to_region = np.full(len(self.bt.actions) + 1, -1)
+        for position, bt_index in enumerate(order):
+            to_region[bt_index] = position
+        object.__setattr__(self, "_to_region", to_region)
+
+    @property
+    def n_regions(self) -> int:
+        return len(self.region_order)
+
+    def region_of(self, obs: np.ndarray) -> np.ndarray:
+        """(N,) region index in `region_order` numbering; -1 where the root is not running."""
+        return self._to_region[self.bt.tick(obs).action]
+
+    def given(self, names: list[str] | tuple[str, ...]) -> dict[int, EnvGivenController]:
+        """Region index -> the named given controllers."""
+        return select_given(self.name, self.given_controllers, self.region_order, names)
+
+
+def select_given(task: str, available: dict, order: tuple[str, ...], names) -> dict[int, Any]:
+    """Region index -> given controller for each name; unknown names and two controllers for
+    one region are errors."""
+    out: dict[int, Any] = {}
+    for name in names:
+        if name not in available:
+            known = sorted(available) or "none"
+            raise SpecError(f"task {task!r} has no given controller {name!r}; it has {known}")
+        controller = available[name]
+        region = order.index(controller.action)
+        if region in out:
+            raise SpecError(f"two given controllers for action {controller.action!r}")
+        out[region] = controller
+    return out

@@ -17,6 +17,7 @@ class VFChained(Method):
     """Completion earns gamma * v_next(s'), the next region's value at the boundary (Lemma 1)."""
 
     name = "vf-chained"
+    trains_backwards = True
 
     def boundary_value(self, completion_reward: float, next_value: NextValue) -> np.ndarray | float:
         return next_value()

@@ -1,0 +1,230 @@
+"""Report section of a learned (env) task: the paper's Table II with CIs across seeds, and
+Figures 6 (scene), 8-9 (training reward per sub-behaviour) and 10 (value-function distance)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from btbench.metrics import bootstrap_ci, iqm, probe_distance  # noqa: E402
+from btbench.suite import slug  # noqa: E402
+
+
+@dataclass(frozen=True)
+class Run:
+    configuration: str
+    method: str
+    given: tuple[str, ...]
+    seed: int
+    folder: Path
+
+    def table(self, name: str) -> pd.DataFrame:
+        return pd.read_parquet(self.folder / f"{name}.parquet")
+
+
+def _pm(values: pd.Series) -> str:
+    if values.empty:
+        return "n/a"
+    return f"{values.mean():.2f} ± {values.std(ddof=0):.2f}"
+
+
+def _reference(runs: list[Run]) -> dict[int, np.ndarray]:
+    """Final probe values of the monolithic policy (pi_E) per seed."""
+    out = {}
+    for run in runs:
+        if run.method == "single" and not run.given:
+            probes = run.table("probes")
+            out[run.seed] = np.asarray(probes["values"].iloc[-1])
+    return out
+
+
+def distances(runs: list[Run], layouts: int) -> pd.DataFrame:
+    """Value-function distance to single at each checkpoint, per configuration and seed."""
+    reference = _reference(runs)
+    rows = []
+    for run in runs:
+        if run.seed not in reference or (run.method == "single" and not run.given):
+            continue
+        for step, values in run.table("probes")[["step", "values"]].itertuples(index=False):
+            mean, lo, hi = probe_distance(np.asarray(values), reference[run.seed], layouts)
+            rows.append(
+                {
+                    "configuration": run.configuration,
+                    "seed": run.seed,
+                    "step": step,
+                    "mean": mean,
+                    "low": lo,
+                    "high": hi,
+                }
+            )
+    return pd.DataFrame(rows, columns=["configuration", "seed", "step", "mean", "low", "high"])
+
+
+def section(
+    task: str, runs: list[Run], layouts: int, figures: Path
+) -> tuple[list[str], list[Path]]:
+    """Markdown lines of the task's Table II and the figures drawn for it."""
+    configs = list(dict.fromkeys(r.configuration for r in runs))
+    vf = distances(runs, layouts)
+    final_vf = vf.sort_values("step").groupby(["configuration", "seed"]).last().reset_index()
+    lines = [
+        "| configuration | accumulated reward | success duration | failure duration | "
+        "success rate % [95% CI] | IQM success % | VF distance to single [95% CI] | seeds |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for config in configs:
+        chosen = [r for r in runs if r.configuration == config]
+        episodes = pd.concat([r.table("episodes") for r in chosen], ignore_index=True)
+        per_seed = np.array([r.table("episodes")["success"].mean() for r in chosen]) * 100
+        lo, hi = bootstrap_ci(per_seed)
+        dist = final_vf[final_vf["configuration"] == config]["mean"].to_numpy()
+        if dist.size:
+            dlo, dhi = bootstrap_ci(dist)
+            vf_text = f"{dist.mean():.3f} [{dlo:.3f}, {dhi:.3f}]"
+        else:
+            vf_text = "n/a"
+        lines.append(
+            f"| {config} | {_pm(episodes['accumulated_reward'])} "
+            f"| {_pm(episodes[episodes['success']]['length'])} "
+            f"| {_pm(episodes[episodes['failure']]['length'])} "
+            f"| {per_seed.mean():.2f} [{lo:.2f}, {hi:.2f}] | {iqm(per_seed):.2f} | {vf_text} "
+            f"| {len(chosen)} |"
+        )
+    lines += [
+        "",
+        "Accumulated reward and durations: mean ± std over all evaluation episodes of all seeds;"
+        " success rate: mean over seeds with a bootstrap CI across seeds; VF distance: mean"
+        " abs(V_config - V_single) over the probe states at the end of training.",
+        "",
+    ]
+    drawn = [
+        _training_figure(task, runs, configs, figures / f"{slug(task)}_training.png"),
+        _success_figure(task, runs, configs, figures / f"{slug(task)}_success.png"),
+    ]
+    if not vf.empty:
+        drawn.append(_vf_figure(task, vf, figures / f"{slug(task)}_vf_distance.png"))
+    return lines, drawn
+
+
+def _binned(frame: pd.DataFrame, x: str, y: str, bins: int = 30) -> tuple[np.ndarray, np.ndarray]:
+    if frame.empty:
+        return np.array([]), np.array([])
+    edges = np.linspace(frame[x].min(), frame[x].max() + 1, bins + 1)
+    which = np.digitize(frame[x], edges) - 1
+    means = frame.groupby(which)[y].mean()
+    centres = (edges[:-1] + edges[1:]) / 2
+    return centres[means.index], means.to_numpy()
+
+
+def _training_figure(task: str, runs: list[Run], configs: list[str], path: Path) -> Path:
+    """Figures 8-9: mean episode reward of each sub-behaviour over training steps."""
+    fig, axes = plt.subplots(1, len(configs), figsize=(3.6 * len(configs), 3.0), squeeze=False)
+    for ax, config in zip(axes[0], configs, strict=True):
+        curves = pd.concat(
+            [r.table("curves") for r in runs if r.configuration == config], ignore_index=True
+        )
+        for (stage, region), part in curves.groupby(["stage", "region"]):
+            xs, ys = _binned(part, "step", "return")
+            ax.plot(xs, ys, label=f"{region} (stage {stage})")
+        ax.set_title(config, fontsize=8)
+        ax.set_xlabel("env steps", fontsize=7)
+        ax.set_ylabel("episode reward", fontsize=7)
+        ax.legend(fontsize=6)
+        ax.tick_params(labelsize=6)
+    fig.suptitle(f"{task}: training reward per sub-behaviour", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _vf_figure(task: str, vf: pd.DataFrame, path: Path) -> Path:
+    """Figure 10: value-function distance to single over training, 95% CI band."""
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    for config, part in vf.groupby("configuration", sort=False):
+        mean = part.groupby("step")[["mean", "low", "high"]].mean()
+        ax.plot(mean.index, mean["mean"], label=config)
+        ax.fill_between(mean.index, mean["low"], mean["high"], alpha=0.25)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("mean abs(V - V_single)")
+    ax.legend(fontsize=7)
+    ax.set_title(f"{task}: value-function distance to single", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _success_figure(task: str, runs: list[Run], configs: list[str], path: Path) -> Path:
+    """Success rate and success duration per configuration with 95% CIs across seeds."""
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    for k, (column, label) in enumerate(
+        [("success", "success rate %"), ("length", "success duration")]
+    ):
+        means, errors = [], []
+        for config in configs:
+            per_seed = []
+            for run in (r for r in runs if r.configuration == config):
+                episodes = run.table("episodes")
+                if column == "success":
+                    per_seed.append(episodes["success"].mean() * 100)
+                elif episodes["success"].any():
+                    per_seed.append(episodes[episodes["success"]]["length"].mean())
+            values = np.array(per_seed)
+            lo, hi = bootstrap_ci(values) if values.size else (np.nan, np.nan)
+            mean = values.mean() if values.size else np.nan
+            means.append(mean)
+            errors.append([mean - lo, hi - mean])
+        axes[k].bar(range(len(configs)), means, yerr=np.array(errors).T, capsize=3)
+        axes[k].set_xticks(range(len(configs)))
+        axes[k].set_xticklabels([c.split(" ")[0] for c in configs], fontsize=7)
+        axes[k].set_ylabel(label)
+    fig.suptitle(f"{task}: " + ", ".join(configs), fontsize=6)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+SCENE_SCRIPT = """
+import sys, gymnasium as gym, matplotlib
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import btbench.tasks
+from btbench import registry
+registry.task(sys.argv[1])
+env = gym.make(sys.argv[2], render_mode="rgb_array")
+env.reset(seed=0)
+plt.imsave(sys.argv[3], env.render())
+"""
+
+
+def scene(task: str, env_id: str, path: Path) -> tuple[Path | None, str]:
+    """Figure 6: a picture of the scene, where offscreen rendering works; else why not.
+
+    Rendered in a child process: MuJoCo picks its GL backend at import, and a failed GL start
+    must not take the report down."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    result = subprocess.run(
+        [sys.executable, "-c", SCENE_SCRIPT, task, env_id, str(path)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    if result.returncode != 0 or not path.exists():
+        last = (result.stderr.strip().splitlines() or ["unknown error"])[-1]
+        return None, f"scene picture skipped: offscreen rendering failed ({last[:160]})"
+    return path, ""
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=140)
+    plt.close(fig)
+    return path

@@ -1,0 +1,170 @@
+"""Controllers of the sb3 backend: a PPO learner per learned region, a given controller with a
+critic trained by the PPO value loss alone (the paper's Push (Manual)), and one `value(obs)`.
+
+Learners do not run SB3's own `learn()`: the shared stream (stream.py) collects each region's
+transitions, and `train(batch)` hands them to PPO's update through a filled RolloutBuffer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import PPO
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import VecEnv
+from torch.nn import functional as F  # noqa: N812
+
+from btbench.task import EnvGivenController
+
+PPO_DEFAULTS: dict[str, Any] = {
+    "learning_rate": 3e-4,
+    "n_epochs": 5,
+    "batch_size": 1024,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "clip_range": 0.2,
+    "ent_coef": 0.0,
+    "vf_coef": 0.5,
+    "max_grad_norm": 0.5,
+}
+
+
+@dataclass
+class Batch:
+    """One region's transitions from a chunk of the shared stream, with GAE targets."""
+
+    obs: np.ndarray
+    actions: np.ndarray  # as sampled (before clipping to the action space)
+    values: np.ndarray
+    log_probs: np.ndarray
+    advantages: np.ndarray
+    returns: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+
+class _SpacesEnv(VecEnv):
+    """The spaces SB3 needs to build a model; never stepped."""
+
+    def __init__(self, observation_space: gym.Space, action_space: gym.Space) -> None:
+        super().__init__(1, observation_space, action_space)
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [None]
+
+    def _never(self, *args: Any, **kwargs: Any) -> Any:
+        raise NotImplementedError("the spaces env of a learner is never stepped")
+
+    reset = step_async = step_wait = close = set_attr = env_method = env_is_wrapped = _never
+
+
+class PPOController:
+    """A learned region: acts by its PPO policy and learns from its own transitions only."""
+
+    given = False
+
+    def __init__(
+        self, observation_space: gym.Space, action_space: gym.Space, ppo: dict[str, Any], seed: int
+    ) -> None:
+        params = PPO_DEFAULTS | ppo
+        self.gamma = params["gamma"]
+        self.gae_lambda = params["gae_lambda"]
+        self.model = PPO(
+            "MlpPolicy",
+            _SpacesEnv(observation_space, action_space),
+            n_steps=params["batch_size"],
+            seed=seed,
+            device="cpu",
+            verbose=0,
+            **params,
+        )
+        self.model.set_logger(configure(None, [""]))
+        self._low, self._high = action_space.low, action_space.high
+        self.updates = 0
+
+    @property
+    def policy(self):
+        return self.model.policy
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, ...]:
+        """(env actions, raw actions, values, log probs) for a batch of observations."""
+        with th.no_grad():
+            tensor = th.as_tensor(obs, dtype=th.float32)
+            actions, values, log_probs = self.policy(tensor, deterministic=deterministic)
+        raw = actions.numpy()
+        return np.clip(raw, self._low, self._high), raw, values.numpy().ravel(), log_probs.numpy()
+
+    def value(self, obs: np.ndarray) -> np.ndarray:
+        with th.no_grad():
+            return self.policy.predict_values(th.as_tensor(obs, dtype=th.float32)).numpy().ravel()
+
+    def train(self, batch: Batch, progress_remaining: float) -> None:
+        self.model.rollout_buffer = _filled_buffer(self.model, batch)
+        self.model._current_progress_remaining = progress_remaining
+        self.model.train()
+        self.updates += 1
+
+    def save(self, path: str) -> None:
+        self.model.save(path)
+
+
+class GivenController(PPOController):
+    """A given controller: its own actions; a critic trained by the value loss only (TD(lambda)
+    targets from GAE), i.e. policy evaluation (Lemma 2, Remark 1)."""
+
+    given = True
+
+    def __init__(self, controller: EnvGivenController, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.controller = controller
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, ...]:
+        actions = np.asarray(self.controller.act(obs), dtype=np.float32)
+        return actions, actions, self.value(obs), np.zeros(len(obs), dtype=np.float32)
+
+    def train(self, batch: Batch, progress_remaining: float) -> None:
+        model = self.model
+        policy = model.policy
+        policy.set_training_mode(True)
+        obs = th.as_tensor(batch.obs, dtype=th.float32)
+        returns = th.as_tensor(batch.returns, dtype=th.float32)
+        generator = np.random.default_rng(self.updates)
+        for _ in range(model.n_epochs):
+            order = generator.permutation(len(batch))
+            for start in range(0, len(batch), model.batch_size):
+                take = order[start : start + model.batch_size]
+                values = policy.predict_values(obs[take]).flatten()
+                loss = model.vf_coef * F.mse_loss(returns[take], values)
+                policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(policy.parameters(), model.max_grad_norm)
+                policy.optimizer.step()
+        policy.set_training_mode(False)
+        self.updates += 1
+
+
+def _filled_buffer(model: PPO, batch: Batch) -> RolloutBuffer:
+    buffer = RolloutBuffer(
+        len(batch),
+        model.observation_space,
+        model.action_space,
+        device="cpu",
+        gamma=model.gamma,
+        gae_lambda=model.gae_lambda,
+        n_envs=1,
+    )
+    buffer.observations[:, 0] = batch.obs
+    buffer.actions[:, 0] = batch.actions
+    buffer.values[:, 0] = batch.values
+    buffer.log_probs[:, 0] = batch.log_probs
+    buffer.advantages[:, 0] = batch.advantages
+    buffer.returns[:, 0] = batch.returns
+    buffer.pos = len(batch)
+    buffer.full = True
+    return buffer

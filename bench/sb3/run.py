@@ -1,0 +1,69 @@
+"""One sb3 run: train a configuration in the shared stream, evaluate the composed policy and
+tabulate the paper's Table II columns (Section V-D)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from btbench.method import Method
+from btbench.sb3.evaluate import ComposedPolicy, evaluate
+from btbench.sb3.train import Budget, train
+from btbench.task import EnvTask
+
+EVAL_SEED = 1_000_000  # evaluation episodes never share layouts with training streams
+
+
+def table2(episodes: pd.DataFrame) -> dict[str, float]:
+    """Accumulated reward, success / failure duration (mean, std) and success rate."""
+    success = episodes[episodes["success"]]
+    failure = episodes[episodes["failure"]]
+
+    def stats(frame: pd.DataFrame, column: str) -> tuple[float, float]:
+        if frame.empty:
+            return float("nan"), float("nan")
+        return float(frame[column].mean()), float(frame[column].std(ddof=0))
+
+    reward_mean, reward_std = stats(episodes, "accumulated_reward")
+    success_mean, success_std = stats(success, "length")
+    failure_mean, failure_std = stats(failure, "length")
+    return {
+        "accumulated_reward": reward_mean,
+        "accumulated_reward_std": reward_std,
+        "success_duration": success_mean,
+        "success_duration_std": success_std,
+        "failure_duration": failure_mean,
+        "failure_duration_std": failure_std,
+        "success_rate": float(episodes["success"].mean()),
+        "failure_rate": float(episodes["failure"].mean()),
+        "timeout_rate": float((~episodes["success"] & ~episodes["failure"]).mean()),
+        "episodes": float(len(episodes)),
+    }
+
+
+def run(
+    task: EnvTask, method: Method, given: tuple[str, ...], budget_raw: dict, seed: int, folder: Path
+) -> dict[str, pd.DataFrame]:
+    budget = Budget.from_dict(budget_raw)
+    trained = train(task, method, given, budget, seed)
+    policy = ComposedPolicy(trained.controllers, trained.regions)
+    episodes = evaluate(task.make_batch, policy, budget.eval_episodes, EVAL_SEED)
+    models = folder / "models"
+    models.mkdir(exist_ok=True)
+    for region, controller in trained.controllers.items():
+        name = "single" if method.monolithic else task.region_order[region].replace(" ", "-")
+        controller.save(str(models / name))
+    probes = trained.probes.assign(values=[np.asarray(v) for v in trained.probes["values"]])
+    metrics = table2(episodes) | {
+        "train_seconds": trained.seconds,
+        "steps": float(probes["step"].max()),
+    }
+    return {
+        "episodes": episodes,
+        "curves": trained.curves,
+        "training_episodes": trained.episodes,
+        "probes": probes,
+        "metrics": pd.DataFrame([metrics]),
+    }

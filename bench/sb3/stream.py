@@ -1,0 +1,161 @@
+"""The paper's training protocol: one shared stream of full-task episodes in which each region's
+controller acts while the BT ticks it, and learns only from those steps (Section V-C).
+
+Each region's steps form episodes of its Restriction (Definition 2): a forward crossing ends
+the region's episode as `terminated` with reward r + v_plus(s') (so it is not bootstrapped
+again), a backward crossing ends it with the task's failure reward, the task's own success or
+failure ends it with the task's success or failure reward, and a time-out ends it as truncated
+(bootstrapped with the region's value). GAE runs per region over these episodes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from btbench.sb3.learners import Batch, PPOController
+from btbench.task import EnvTask
+
+BoundaryValue = Callable[[int, np.ndarray], np.ndarray]  # (region, next obs) -> v_plus
+
+
+@dataclass
+class _Transitions:
+    """Transitions of one region in one chunk, step by step."""
+
+    parts: list[tuple[np.ndarray, ...]] = field(default_factory=list)
+
+    def add(self, *arrays: np.ndarray) -> None:
+        self.parts.append(arrays)
+
+    def __len__(self) -> int:
+        return sum(len(p[0]) for p in self.parts)
+
+
+@dataclass
+class StreamLog:
+    """What the stream saw: finished region episodes and finished task episodes."""
+
+    region_episodes: list[tuple[int, int, float, int]] = field(default_factory=list)
+    task_episodes: list[tuple[int, float, int, bool, bool]] = field(default_factory=list)
+
+
+class SharedStream:
+    """`n` full-task episodes stepped together; `collect` runs one chunk and returns per-region
+    batches. `regions` maps observations to region indices (all zeros for a single policy)."""
+
+    def __init__(
+        self,
+        task: EnvTask,
+        controllers: dict[int, PPOController],
+        regions: Callable[[np.ndarray], np.ndarray],
+        rewards: Callable[[int, dict, np.ndarray], np.ndarray],
+        boundary_value: BoundaryValue,
+        n_envs: int,
+        seed: int,
+    ) -> None:
+        self.task = task
+        self.controllers = controllers
+        self.regions = regions
+        self.rewards = rewards
+        self.boundary_value = boundary_value
+        self.core = task.make_batch(n_envs)
+        self.n = n_envs
+        self.obs = self.core.reset(np.arange(n_envs), [seed * 100_003 + i for i in range(n_envs)])
+        self.steps = 0
+        self.log = StreamLog()
+        self._region_return = np.zeros(n_envs)
+        self._region_length = np.zeros(n_envs, dtype=np.int64)
+        self._task_return = np.zeros(n_envs)
+        self._task_length = np.zeros(n_envs, dtype=np.int64)
+
+    def collect(self, n_steps: int) -> dict[int, Batch]:
+        store = {r: _Transitions() for r in self.controllers}
+        for t in range(n_steps):
+            obs = self.obs
+            region = self.regions(obs)
+            actions = np.zeros((self.n, *self.core.action_space.shape), dtype=np.float32)
+            acted = {}
+            for r, controller in self.controllers.items():
+                idx = np.flatnonzero(region == r)
+                if idx.size:
+                    env_actions, raw, values, log_probs = controller.act(obs[idx])
+                    actions[idx] = env_actions
+                    acted[r] = (idx, raw, values, log_probs)
+            next_obs, task_reward, terminated, truncated, info = self.core.step(actions)
+            next_region = self.regions(next_obs)
+            done = terminated | truncated
+            for r, (idx, raw, values, log_probs) in acted.items():
+                reward = self.rewards(r, {k: v[idx] for k, v in info.items()}, task_reward[idx])
+                nr = next_region[idx]
+                crossed = ~terminated[idx] & (nr != r)
+                forward = crossed & ((nr > r) | (nr < 0))
+                backward = crossed & (nr >= 0) & (nr < r)
+                if forward.any():
+                    reward[forward] += self.boundary_value(r, next_obs[idx[forward]])
+                reward[backward] += self.task.failure_reward
+                ends = terminated[idx] | crossed
+                end = ends | truncated[idx] | (t == n_steps - 1)
+                next_values = np.zeros(idx.size)
+                live = ~ends
+                if live.any():
+                    next_values[live] = self.controllers[r].value(next_obs[idx[live]])
+                store[r].add(obs[idx], raw, reward, values, log_probs, next_values, ends, end, idx)
+                self._region_return[idx] += reward
+                self._region_length[idx] += 1
+                finished = idx[ends | truncated[idx]]
+                for i in finished:
+                    self.log.region_episodes.append(
+                        (
+                            self.steps + t,
+                            r,
+                            float(self._region_return[i]),
+                            int(self._region_length[i]),
+                        )
+                    )
+                self._region_return[finished] = 0.0
+                self._region_length[finished] = 0
+            self._task_return += task_reward
+            self._task_length += 1
+            for i in np.flatnonzero(done):
+                self.log.task_episodes.append(
+                    (
+                        self.steps + t,
+                        float(self._task_return[i]),
+                        int(self._task_length[i]),
+                        bool(info["is_success"][i]),
+                        bool(info["failure"][i]),
+                    )
+                )
+            self._task_return[done] = 0.0
+            self._task_length[done] = 0
+            if done.any():
+                self.core.reset(np.flatnonzero(done))
+                next_obs = self.core.observe()
+            self.obs = next_obs
+        self.steps += n_steps * self.n
+        return {r: self._batch(r, store[r]) for r in self.controllers if len(store[r])}
+
+    def _batch(self, region: int, transitions: _Transitions) -> Batch:
+        controller = self.controllers[region]
+        columns = [np.concatenate(c) for c in zip(*transitions.parts, strict=True)]
+        obs, raw, reward, values, log_probs, next_values, ends, end, env = columns
+        step = np.concatenate([np.full(len(p[0]), k) for k, p in enumerate(transitions.parts)])
+        order = np.lexsort((step, env))  # each env's transitions in time order
+        gamma, lam = controller.gamma, controller.gae_lambda
+        delta = reward + gamma * next_values * ~ends - values
+        advantages = np.zeros(len(delta))
+        running = 0.0
+        for k in order[::-1]:
+            running = delta[k] + (0.0 if end[k] else gamma * lam * running)
+            advantages[k] = running
+        return Batch(
+            obs=obs,
+            actions=raw,
+            values=values,
+            log_probs=log_probs,
+            advantages=advantages,
+            returns=advantages + values,
+        )

@@ -1,0 +1,244 @@
+"""Training plans and the training loop of the sb3 backend.
+
+A method's rules decide the plan:
+- `monolithic` (single): one PPO over the whole task on the global reward;
+- otherwise one controller per region; with `trains_backwards` (vf-chained) the regions are
+  trained one stage at a time from the last to the first (Lemma 3), the later ones frozen and
+  the earlier ones played by local helpers that only deliver states; else all in one stage.
+Every method gets the same total number of env steps: `steps` per region.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch as th
+from tqdm import tqdm
+
+from btbench.errors import BtbenchError, SpecError
+from btbench.method import Method
+from btbench.sb3.learners import GivenController, PPOController
+from btbench.sb3.stream import SharedStream
+from btbench.task import EnvTask
+
+LEARN, HELPER, FROZEN = "learn", "helper", "frozen"
+
+
+class TrainingDiverged(BtbenchError):
+    """A learner's parameters or a batch became NaN / inf."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    steps: int  # env steps per region (the total is steps x regions for every method)
+    n_envs: int = 16
+    n_steps: int = 256  # steps of the shared stream per update
+    checkpoints: int = 5  # value probes over training (paper Figure 10)
+    eval_episodes: int = 1000
+    ppo: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, raw: dict[str, Any]) -> Budget:
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(raw) - known)
+        if unknown:
+            raise SpecError(f"unknown budget key {unknown[0]!r}; accepted: {sorted(known)}")
+        if "steps" not in raw:
+            raise SpecError("the tier's budget needs 'steps' (env steps per region)")
+        return cls(**raw)
+
+
+@dataclass
+class Stage:
+    roles: dict[int, str]  # region -> learn | helper | frozen
+    steps: int
+
+
+def plan(method: Method, task: EnvTask, given: dict, budget: Budget) -> list[Stage]:
+    n = task.n_regions
+    if method.monolithic:
+        if given:
+            raise SpecError("single learns one policy for the whole task: no given controllers")
+        return [Stage({0: LEARN}, budget.steps * n)]
+    if not method.trains_backwards:
+        return [Stage(dict.fromkeys(range(n), LEARN), budget.steps * n)]
+    stages = []
+    for k in reversed(range(n)):
+        roles = {j: FROZEN if j > k else LEARN if j == k else HELPER for j in range(n)}
+        stages.append(Stage(roles, budget.steps))
+    return stages
+
+
+@dataclass
+class Trained:
+    controllers: dict[int, PPOController]
+    regions: Any  # obs -> region index
+    curves: pd.DataFrame
+    episodes: pd.DataFrame  # full-task episodes seen in training
+    probes: pd.DataFrame  # value estimates on the probe states at each checkpoint
+    seconds: float
+
+
+def train(
+    task: EnvTask,
+    method: Method,
+    given_names: tuple[str, ...],
+    budget: Budget,
+    seed: int,
+    progress: bool = True,
+) -> Trained:
+    th.manual_seed(seed)
+    given = task.given(given_names)
+    stages = plan(method, task, given, budget)
+    core = task.make_batch(1)
+    spaces = (core.observation_space, core.action_space)
+    ppo = budget.ppo | {"gamma": task.gamma}
+
+    def new(region: int, role: str, stage_index: int) -> PPOController:
+        controller_seed = seed * 1000 + stage_index * 10 + region
+        if region in given:
+            return GivenController(given[region], *spaces, ppo, controller_seed)
+        return PPOController(*spaces, ppo, controller_seed)
+
+    regions = _single_region if method.monolithic else task.region_of
+    final: dict[int, PPOController] = {}
+    probes_obs = task.probe_observations()
+    total = sum(s.steps for s in stages)
+    every = max(total // max(budget.checkpoints, 1), 1)
+    curves, episodes, probes = [], [], []
+    done_steps = 0
+    next_probe = every
+    t0 = time.perf_counter()
+    bar = tqdm(total=total, desc=f"{task.name} {method.name}", unit="step", disable=not progress)
+    for stage_index, stage in enumerate(stages):
+        controllers = {
+            r: final[r] if role == FROZEN else new(r, role, stage_index)
+            for r, role in stage.roles.items()
+        }
+        learning = {r for r, role in stage.roles.items() if role != FROZEN}
+        stream = SharedStream(
+            task,
+            controllers,
+            regions,
+            rewards=_rewards(task, method.monolithic),
+            boundary_value=_boundary(task, method, stage.roles, controllers, regions),
+            n_envs=budget.n_envs,
+            seed=seed * 7919 + stage_index,
+        )
+        chunk = budget.n_steps * budget.n_envs
+        while stream.steps < stage.steps:
+            batches = stream.collect(budget.n_steps)
+            remaining = 1.0 - stream.steps / stage.steps
+            for r in learning & set(batches):
+                _check_finite(batches[r].returns, task, r, stream.steps)
+                controllers[r].train(batches[r], max(remaining, 0.0))
+                _check_finite(_parameters(controllers[r]), task, r, stream.steps)
+            done_steps += chunk
+            bar.update(chunk)
+            while done_steps >= next_probe:
+                probes.append(_probe(controllers, regions, probes_obs, done_steps, stage_index))
+                next_probe += every
+        for r, role in stage.roles.items():
+            if role == LEARN:
+                final[r] = controllers[r]
+        curves.append(_region_curve(stream, task, method, stage_index, done_steps - stream.steps))
+        episodes.append(_episode_curve(stream, stage_index, done_steps - stream.steps))
+    bar.close()
+    return Trained(
+        controllers=final,
+        regions=regions,
+        curves=pd.concat(curves, ignore_index=True),
+        episodes=pd.concat(episodes, ignore_index=True),
+        probes=pd.DataFrame(probes),
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def _single_region(obs: np.ndarray) -> np.ndarray:
+    return np.zeros(len(obs), dtype=np.int64)
+
+
+def _rewards(task: EnvTask, monolithic: bool):
+    """Per-step reward of a region's restriction: Table I without the boundary terms."""
+    names = task.region_order
+
+    def rewards(region: int, info: dict, task_reward: np.ndarray) -> np.ndarray:
+        if monolithic:
+            return task_reward.astype(np.float64)
+        reward = np.asarray(task.region_rewards[names[region]](info), dtype=np.float64).copy()
+        reward += task.success_reward * info["is_success"] + task.failure_reward * info["failure"]
+        return reward
+
+    return rewards
+
+
+def _boundary(task: EnvTask, method: Method, roles: dict, controllers: dict, regions):
+    """v_plus of a forward crossing out of each region, by the method's rule (local helpers
+    always use the local completion reward)."""
+
+    def value(region: int, next_obs: np.ndarray) -> np.ndarray:
+        if roles.get(region) == HELPER:
+            return np.full(len(next_obs), task.local_completion_reward)
+
+        def next_value() -> np.ndarray:
+            nr = regions(next_obs)
+            out = np.zeros(len(next_obs))
+            for r in np.unique(nr[nr >= 0]):
+                pick = nr == r
+                out[pick] = task.gamma * controllers[int(r)].value(next_obs[pick])
+            return out
+
+        v = method.boundary_value(task.local_completion_reward, next_value)
+        return np.broadcast_to(np.asarray(v, dtype=np.float64), (len(next_obs),)).copy()
+
+    return value
+
+
+def _parameters(controller: PPOController) -> np.ndarray:
+    return np.concatenate([p.detach().numpy().ravel() for p in controller.policy.parameters()])
+
+
+def _check_finite(values: np.ndarray, task: EnvTask, region: int, step: int) -> None:
+    if not np.isfinite(values).all():
+        raise TrainingDiverged(
+            f"NaN or inf in training of {task.name} region {task.region_order[region]!r} "
+            f"at step {step}"
+        )
+
+
+def _probe(controllers, regions, obs: np.ndarray, step: int, stage: int) -> dict[str, Any]:
+    region = regions(obs)
+    value = np.zeros(len(obs), dtype=np.float32)
+    for r, controller in controllers.items():
+        pick = region == r
+        if pick.any():
+            value[pick] = controller.value(obs[pick])
+    return {"step": step, "stage": stage, "values": value}
+
+
+def _region_curve(stream, task, method, stage: int, offset: int) -> pd.DataFrame:
+    names = ("single",) if method.monolithic else task.region_order
+    rows = [
+        {"step": offset + s, "stage": stage, "region": names[r], "return": ret, "length": n}
+        for s, r, ret, n in stream.log.region_episodes
+    ]
+    return pd.DataFrame(rows, columns=["step", "stage", "region", "return", "length"])
+
+
+def _episode_curve(stream, stage: int, offset: int) -> pd.DataFrame:
+    rows = [
+        {
+            "step": offset + s,
+            "stage": stage,
+            "return": ret,
+            "length": n,
+            "success": ok,
+            "failure": bad,
+        }
+        for s, ret, n, ok, bad in stream.log.task_episodes
+    ]
+    return pd.DataFrame(rows, columns=["step", "stage", "return", "length", "success", "failure"])

@@ -1,0 +1,77 @@
+"""Push-box (the paper's Section V): Move To while far from the box, Push near it.
+
+Importing this module registers `btbench/PushBox-v0` with gymnasium.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+from btbench.bt import BT, Action, Condition, Fallback, Sequence
+from btbench.task import EnvGivenController, EnvTask
+from btbench.tasks.pushbox.batch import PushBoxBatch
+from btbench.tasks.pushbox.env import CONFIG, STEP_COST, PushBoxConfig, PushBoxEnv, observe
+from btbench.tasks.pushbox.manual import push_manual
+
+ENV_ID = "btbench/PushBox-v0"
+if ENV_ID not in gym.registry:
+    gym.register(id=ENV_ID, entry_point="btbench.tasks.pushbox.env:PushBoxEnv")
+
+PROBE_LAYOUTS = 100  # paper Figure 10: 100 example states ...
+PROBE_GRID = 25  # ... times 625 agent positions on a 25 x 25 grid, agent at rest
+
+
+def near_box(obs: np.ndarray, config: PushBoxConfig = CONFIG) -> np.ndarray:
+    """||p_agent - p_box|| < d, d = 2.5 x box side: the Push region (Omega_beta)."""
+    span = 2 * config.half_size
+    return np.linalg.norm(obs[:, 6:8] * span, axis=1) < config.push_distance
+
+
+def push_bt(config: PushBoxConfig = CONFIG) -> BT:
+    """Fallback(near box, Move To) then Push; the root never succeeds: the env ends episodes."""
+    near = Condition("near box", lambda x: near_box(x, config))
+    return BT(Sequence(Fallback(near, Action("move to")), Action("push")))
+
+
+def probe_observations(config: PushBoxConfig = CONFIG, seed: int = 12345) -> np.ndarray:
+    """(100 * 625, 8) probe observations: box and goal from 100 layouts, agent at rest on a grid."""
+    from btbench.tasks.pushbox.env import sample_layouts
+
+    layouts = sample_layouts(np.random.default_rng(seed), PROBE_LAYOUTS, config)
+    edge = config.half_size - config.agent_margin
+    xs = np.linspace(-edge, edge, PROBE_GRID)
+    grid = np.stack(np.meshgrid(xs, xs, indexing="ij"), axis=-1).reshape(-1, 2)
+    n = len(grid)
+    agent = np.tile(grid, (PROBE_LAYOUTS, 1))
+    box = np.repeat(layouts["box"], n, axis=0)
+    goal = np.repeat(layouts["goal"], n, axis=0)
+    qpos = np.concatenate([agent, box], axis=1)
+    return observe(qpos, np.zeros_like(qpos), goal, config)
+
+
+def pushbox(config: PushBoxConfig = CONFIG) -> EnvTask:
+    return EnvTask(
+        name="pushbox",
+        description="MuJoCo push-box (Section V): Move To -> Push, Table I rewards",
+        env_id=ENV_ID,
+        make_batch=lambda n: PushBoxBatch(n, config),
+        bt=push_bt(config),
+        region_order=("move to", "push"),
+        region_rewards={
+            "move to": lambda info: np.full(len(info["progress"]), STEP_COST),
+            "push": lambda info: STEP_COST + info["progress"],
+        },
+        probe_observations=lambda: probe_observations(config),
+        probe_layouts=PROBE_LAYOUTS,
+        given_controllers={
+            "push-manual": EnvGivenController(
+                action="push",
+                act=lambda obs: push_manual(obs, config),
+                description="straight to the point behind the box, then straight at it",
+            )
+        },
+    )
+
+
+__all__ = ["ENV_ID", "PushBoxEnv", "near_box", "probe_observations", "push_bt", "pushbox"]

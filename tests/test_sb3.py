@@ -1,0 +1,112 @@
+"""The sb3 backend: restriction termination in the shared stream, determinism, divergence,
+and the push-box suite's smoke tier end to end."""
+
+import dataclasses
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from btbench import registry
+from btbench.cli import main
+from btbench.sb3.learners import GivenController
+from btbench.sb3.stream import SharedStream
+from btbench.sb3.train import Budget, TrainingDiverged, train
+from btbench.storage import complete_runs
+from btbench.task import EnvGivenController
+
+TASK = registry.task("pushbox")
+
+
+def constant(action):
+    return EnvGivenController("move to", lambda obs: np.tile(np.float32(action), (len(obs), 1)))
+
+
+def stream_from(agent, velocity, boundary):
+    core_probe = TASK.make_batch(1)
+    spaces = (core_probe.observation_space, core_probe.action_space)
+    controllers = {
+        0: GivenController(constant((-1.0, 0.0)), *spaces, {}, 0),
+        1: GivenController(constant((1.0, 0.0)), *spaces, {}, 1),
+    }
+    stream = SharedStream(
+        TASK,
+        controllers,
+        TASK.region_of,
+        rewards=lambda r, info, reward: np.asarray(
+            TASK.region_rewards[TASK.region_order[r]](info), float
+        ).copy(),
+        boundary_value=boundary,
+        n_envs=1,
+        seed=0,
+    )
+    stream.obs = stream.core.place([0], agent, (0.0, 0.0), velocity)
+    return stream, controllers
+
+
+def test_forward_crossing_ends_the_region_episode_with_the_boundary_value():
+    stream, _ = stream_from(
+        (1.02, 0.3), (-2.0, 0.0), boundary=lambda r, obs: np.full(len(obs), 5.0)
+    )
+    assert TASK.region_of(stream.obs).tolist() == [0]
+    batches = stream.collect(1)
+    assert TASK.region_of(stream.obs).tolist() == [1]
+    # Terminated: the return is exactly r + v_plus, with nothing bootstrapped after it.
+    assert batches[0].returns.tolist() == pytest.approx([-0.001 + 5.0])
+    assert stream.log.region_episodes[-1][1] == 0
+
+
+def test_backward_crossing_ends_the_region_episode_with_the_failure_reward():
+    stream, _ = stream_from((0.9, 0.3), (2.5, 0.0), boundary=lambda r, obs: np.zeros(len(obs)))
+    assert TASK.region_of(stream.obs).tolist() == [1]
+    batches = stream.collect(1)
+    assert TASK.region_of(stream.obs).tolist() == [0]
+    assert batches[1].returns.tolist() == pytest.approx([-0.001 - 1.0])
+
+
+def test_staying_in_a_region_bootstraps_from_its_own_value():
+    stream, controllers = stream_from(
+        (1.8, 0.5), (0.0, 0.0), boundary=lambda r, obs: 0.0 * obs[:, 0]
+    )
+    before = stream.obs.copy()
+    batches = stream.collect(1)  # a chunk of one step ends: bootstrapped, not terminated
+    batch = batches[0]
+    expected = -0.001 + TASK.gamma * controllers[0].value(stream.obs)[0]
+    assert batch.returns[0] == pytest.approx(expected, abs=1e-5)
+    assert batch.values[0] == pytest.approx(controllers[0].value(before)[0], abs=1e-6)
+
+
+SMALL = Budget(steps=1024, n_envs=4, n_steps=64, checkpoints=2, eval_episodes=8)
+
+
+def test_nan_in_training_is_reported_by_region():
+    rewards = dict(TASK.region_rewards, push=lambda info: np.full(len(info["progress"]), np.nan))
+    broken = dataclasses.replace(TASK, region_rewards=rewards)
+    with pytest.raises(TrainingDiverged, match="NaN or inf in training of pushbox region 'push'"):
+        train(broken, registry.method_class("local")(), (), SMALL, seed=0, progress=False)
+
+
+def test_vf_chained_trains_backwards_with_a_frozen_push():
+    trained = train(TASK, registry.method_class("vf-chained")(), (), SMALL, 0, progress=False)
+    assert sorted(trained.controllers) == [0, 1]
+    stages = trained.curves.groupby("stage")["region"].unique()
+    assert set(stages[0]) == {"move to", "push"} and set(stages[1]) >= {"move to"}
+    assert len(trained.probes) == 2
+
+
+def test_smoke_tier_end_to_end_is_deterministic(tmp_path):
+    runs = {}
+    for name in ("first", "second"):
+        out = tmp_path / name
+        assert main(["run", "pushbox", "--tier", "smoke", "--out", str(out), "--workers", "2"]) == 0
+        runs[name] = complete_runs(out)
+        assert len(runs[name]) == 5
+    for a, b in zip(runs["first"], runs["second"], strict=True):
+        pd.testing.assert_frame_equal(
+            pd.read_parquet(a / "episodes.parquet"), pd.read_parquet(b / "episodes.parquet")
+        )
+    assert main(["report", str(tmp_path / "first")]) == 0
+    report = (tmp_path / "first" / "report.md").read_text()
+    assert "pi_D Move To (VF) + Push (Manual)" in report and "VF distance to single" in report
+    for figure in ("pushbox_training.png", "pushbox_success.png", "pushbox_vf_distance.png"):
+        assert (tmp_path / "first" / "figures" / figure).exists()
