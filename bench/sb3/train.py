@@ -5,7 +5,9 @@ A method's rules decide the plan:
 - otherwise one controller per region; with `trains_backwards` (vf-chained) the regions are
   trained one stage at a time from the last to the first (Lemma 3), the later ones frozen and
   the earlier ones played by local helpers that only deliver states; else all in one stage.
-Every method gets the same total number of env steps: `steps` per region.
+A stage gets `steps` env steps per controller it trains, so single and local get steps x
+regions, and vf-chained's first stage is exactly local's training (the paper's order: Push (RL)
+from pi_A's training, then Move To (VF) on top), plus `steps` for each further stage.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ class TrainingDiverged(BtbenchError):
 
 @dataclass(frozen=True)
 class Budget:
-    steps: int  # env steps per region (the total is steps x regions for every method)
+    steps: int  # env steps per trained controller and stage (see the module docstring)
     n_envs: int = 16
     n_steps: int = 256  # steps of the shared stream per update
     checkpoints: int = 5  # value probes over training (paper Figure 10)
@@ -69,7 +71,7 @@ def plan(method: Method, task: EnvTask, given: dict, budget: Budget) -> list[Sta
     stages = []
     for k in reversed(range(n)):
         roles = {j: FROZEN if j > k else LEARN if j == k else HELPER for j in range(n)}
-        stages.append(Stage(roles, budget.steps))
+        stages.append(Stage(roles, budget.steps * (k + 1)))
     return stages
 
 
@@ -113,7 +115,13 @@ def train(
     done_steps = 0
     next_probe = every
     t0 = time.perf_counter()
-    bar = tqdm(total=total, desc=f"{task.name} {method.name}", unit="step", disable=not progress)
+    bar = tqdm(
+        total=total,
+        desc=f"{task.name} {method.name}",
+        unit="step",
+        disable=not progress,
+        leave=False,
+    )
     for stage_index, stage in enumerate(stages):
         controllers = {
             r: final[r] if role == FROZEN else new(r, role, stage_index)

@@ -25,21 +25,21 @@ FAILURE_REWARD = -1.0
 
 @dataclass(frozen=True)
 class PushBoxConfig:
-    half_size: float = 2.0  # the mission area is [-half_size, half_size]^2 (m)
+    half_size: float = 1.5  # the mission area is [-half_size, half_size]^2 (m)
     box_side: float = 0.4  # m; the Push region is ||p_agent - p_box|| < 2.5 * box_side
     box_mass: float = 1.0  # kg
     agent_radius: float = 0.15  # m
     agent_mass: float = 1.0  # kg
     force_scale: float = 5.0  # N at action 1
     agent_damping: float = 2.0  # N s/m: top speed force_scale / agent_damping = 2.5 m/s
-    box_damping: float = 4.0  # N s/m
-    box_friction: float = 1.0  # N, Coulomb friction of the box on the floor
+    box_damping: float = 3.0  # N s/m, viscous friction of the box on the floor
+    box_friction: float = 0.0  # N, Coulomb friction: a dead zone that stalled PPO (see notes)
     timestep: float = 0.01  # s, physics step
     frame_skip: int = 5  # physics steps per control step (20 Hz control)
     time_limit: int = 300  # control steps (15 s)
     goal_depth: float = 0.6  # m, depth of the goal strip along its edge
-    goal_width: float = 2.0  # m, length of the goal strip along its edge
-    box_margin: float = 0.8  # m, box starts at least this far from every edge
+    goal_width: float = 3.0  # m, length of the goal strip along its edge (the whole edge)
+    box_margin: float = 0.6  # m, box starts at least this far from every edge
     agent_margin: float = 0.2  # m, agent starts at least this far from every edge
     start_gap: float = 0.5  # m, minimum start distance between agent and box centres
     max_speed: float = 3.0  # m/s, velocity observation scale
