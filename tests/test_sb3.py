@@ -66,7 +66,7 @@ def test_backward_crossing_ends_the_region_episode_with_the_failure_reward():
 
 def test_staying_in_a_region_bootstraps_from_its_own_value():
     stream, controllers = stream_from(
-        (1.8, 0.5), (0.0, 0.0), boundary=lambda r, obs: 0.0 * obs[:, 0]
+        (1.2, 0.5), (0.0, 0.0), boundary=lambda r, obs: 0.0 * obs[:, 0]
     )
     before = stream.obs.copy()
     batches = stream.collect(1)  # a chunk of one step ends: bootstrapped, not terminated
