@@ -96,19 +96,18 @@ AGENT, BOX = slice(0, 2), slice(2, 4)
 def goal_rectangles(edge: np.ndarray, offset: np.ndarray, config: PushBoxConfig) -> np.ndarray:
     """(N, 4) goal strips [x_min, y_min, x_max, y_max]: edge 0..3 = +x, -x, +y, -y."""
     h, d, w = config.half_size, config.goal_depth, config.goal_width / 2
-    across = np.stack([offset - w, offset + w], axis=1)
-    out = np.empty((len(edge), 4))
-    for k, (lo, hi) in enumerate([(h - d, h), (-h, -h + d), (h - d, h), (-h, -h + d)]):
-        pick = edge == k
-        if k < 2:  # a strip along an x edge spans y
-            out[pick] = np.column_stack(
-                [np.full(pick.sum(), lo), across[pick, 0], np.full(pick.sum(), hi), across[pick, 1]]
-            )
-        else:
-            out[pick] = np.column_stack(
-                [across[pick, 0], np.full(pick.sum(), lo), across[pick, 1], np.full(pick.sum(), hi)]
-            )
-    return out
+    near = np.where(edge % 2 == 0, h - d, -h)  # the strip's extent in depth ...
+    far = np.where(edge % 2 == 0, h, -h + d)
+    depth_in_x = edge < 2  # ... is along x for the +x / -x edges
+    return np.stack(
+        [
+            np.where(depth_in_x, near, offset - w),
+            np.where(depth_in_x, offset - w, near),
+            np.where(depth_in_x, far, offset + w),
+            np.where(depth_in_x, offset + w, far),
+        ],
+        axis=1,
+    )
 
 
 def distance_to_goal(box: np.ndarray, goal: np.ndarray) -> np.ndarray:
