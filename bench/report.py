@@ -122,7 +122,7 @@ def _env_section(task: str, rows: pd.DataFrame, figures: Path) -> tuple[list[str
         for row in rows.itertuples()
     ]
     loaded = registry.task(task)
-    lines, drawn = report_env.section(task, runs, loaded.probe_layouts, figures)
+    lines, drawn = report_env.section(task, runs, loaded.probe_layouts, figures, loaded.paper_table)
     picture, why = report_env.scene(task, loaded.env_id, figures / f"{slug(task)}_scene.png")
     if picture is None:
         print(why)

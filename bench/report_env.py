@@ -71,9 +71,10 @@ def distances(runs: list[Run], layouts: int) -> pd.DataFrame:
 
 
 def section(
-    task: str, runs: list[Run], layouts: int, figures: Path
+    task: str, runs: list[Run], layouts: int, figures: Path, paper: dict | None = None
 ) -> tuple[list[str], list[Path]]:
-    """Markdown lines of the task's Table II and the figures drawn for it."""
+    """Markdown lines of the task's Table II (with the published row under each configuration
+    whose name starts with a key of `paper`) and the figures drawn for it."""
     configs = list(dict.fromkeys(r.configuration for r in runs))
     vf = distances(runs, layouts)
     final_vf = vf.sort_values("step").groupby(["configuration", "seed"]).last().reset_index()
@@ -100,6 +101,12 @@ def section(
             f"| {per_seed.mean():.2f} [{lo:.2f}, {hi:.2f}] | {iqm(per_seed):.2f} | {vf_text} "
             f"| {len(chosen)} |"
         )
+        published = next((v for k, v in (paper or {}).items() if config.startswith(k)), None)
+        if published:
+            lines.append(
+                f"| (paper) | {published['accumulated_reward']} | {published['success_duration']} "
+                f"| {published['failure_duration']} | {published['success_rate']} | | | |"
+            )
     lines += [
         "",
         "Accumulated reward and durations: mean ± std over all evaluation episodes of all seeds;"

@@ -134,6 +134,8 @@ class EnvTask:
     failure_reward: float = -1.0
     local_completion_reward: float = 1.0
     given_controllers: dict[str, EnvGivenController] = field(default_factory=dict)
+    # Published results to print beside ours: configuration-name prefix -> Table II cells.
+    paper_table: dict[str, dict[str, str]] = field(default_factory=dict)
     backend: str = "sb3"
 
     def __post_init__(self) -> None:

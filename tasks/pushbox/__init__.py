@@ -50,6 +50,17 @@ def probe_observations(config: PushBoxConfig = CONFIG, seed: int = 12345) -> np.
     return observe(qpos, np.zeros_like(qpos), goal, config)
 
 
+# The paper's Table II (Unity ML-Agents PPO, 10,000 episodes): mean ± std, success rate %.
+PAPER_TABLE2 = {
+    "pi_A": ("1.39 ± 0.48", "248.02 ± 90.97", "171.12 ± 58.85", "95.20"),
+    "pi_B": ("-0.07 ± 1.20", "237.88 ± 120.40", "148.31 ± 57.84", "39.59"),
+    "pi_C": ("1.57 ± 0.18", "204.01 ± 56.21", "175.65 ± 45.15", "99.86"),
+    "pi_D": ("1.40 ± 0.51", "275.67 ± 138.14", "280.56 ± 153.34", "96.69"),
+    "pi_E": ("1.52 ± 0.17", "192.49 ± 56.41", "128.50 ± 80.01", "98.76"),
+}
+_COLUMNS = ("accumulated_reward", "success_duration", "failure_duration", "success_rate")
+
+
 def pushbox(config: PushBoxConfig = CONFIG) -> EnvTask:
     return EnvTask(
         name="pushbox",
@@ -64,6 +75,7 @@ def pushbox(config: PushBoxConfig = CONFIG) -> EnvTask:
         },
         probe_observations=lambda: probe_observations(config),
         probe_layouts=PROBE_LAYOUTS,
+        paper_table={k: dict(zip(_COLUMNS, v, strict=True)) for k, v in PAPER_TABLE2.items()},
         given_controllers={
             "push-manual": EnvGivenController(
                 action="push",
