@@ -105,3 +105,20 @@ def test_manual_push_succeeds_from_easy_starts():
         if finished.all():
             break
     assert success.mean() >= 0.9
+
+
+def test_batch_vec_env_resets_like_sb3_vec_envs():
+    from btbench.sb3.vec_env import BatchVecEnv
+
+    venv = BatchVecEnv(PushBoxBatch(4), seed=3)
+    first = venv.reset()
+    assert np.array_equal(first, BatchVecEnv(PushBoxBatch(4), seed=3).reset())
+    zeros = np.zeros((4, 2), dtype=np.float32)
+    for _ in range(CONFIG.time_limit):
+        obs, _, dones, infos = venv.step(zeros)
+        if dones.any():
+            break
+    assert dones.all()  # an agent at rest never finishes: every slot times out together
+    assert all(info["TimeLimit.truncated"] for info in infos)
+    assert all("terminal_observation" in info for info in infos)
+    assert not np.array_equal(obs, np.stack([i["terminal_observation"] for i in infos]))

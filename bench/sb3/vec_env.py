@@ -17,8 +17,8 @@ class BatchVecEnv(VecEnv):
     """
 
     def __init__(self, core: Any, seed: int | None = None) -> None:
-        super().__init__(core.n, core.observation_space, core.action_space)
         self.core = core
+        super().__init__(core.n, core.observation_space, core.action_space)
         self._seeds: list[int | None] = (
             [None] * core.n if seed is None else [seed + i for i in range(core.n)]
         )
@@ -54,7 +54,8 @@ class BatchVecEnv(VecEnv):
         pass
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [getattr(self.core, attr_name)] * len(self._indices(indices))
+        """Attributes of the core, shared by all slots (None where it has none, as render_mode)."""
+        return [getattr(self.core, attr_name, None)] * len(self._indices(indices))
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
         setattr(self.core, attr_name, value)
