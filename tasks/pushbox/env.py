@@ -39,7 +39,7 @@ class PushBoxConfig:
     time_limit: int = 300  # control steps (15 s)
     goal_depth: float = 0.6  # m, depth of the goal strip along its edge
     goal_width: float = 3.0  # m, length of the goal strip along its edge (the whole edge)
-    box_margin: float = 0.6  # m, box starts at least this far from every edge
+    box_margin: float = 1.0  # m, box starts this far from every edge: d_start >= 0.4 m (notes)
     agent_margin: float = 0.2  # m, agent starts at least this far from every edge
     start_gap: float = 0.5  # m, minimum start distance between agent and box centres
     max_speed: float = 3.0  # m/s, velocity observation scale
