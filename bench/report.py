@@ -34,10 +34,9 @@ class Report:
     table: pd.DataFrame
 
 
-def collect(root: Path) -> tuple[pd.DataFrame, dict[tuple[str, str, int], Path]]:
-    """One row per finished run: its configuration keys, metrics and wall time."""
+def collect(root: Path) -> pd.DataFrame:
+    """One row per finished run: its configuration keys, metrics, wall time and folder."""
     rows = []
-    folders: dict[tuple[str, str, int], Path] = {}
     for run_dir in complete_runs(root):
         manifest = read_manifest(run_dir) or {}
         config = manifest["config"]
@@ -50,8 +49,7 @@ def collect(root: Path) -> tuple[pd.DataFrame, dict[tuple[str, str, int], Path]]
         row["seconds"] = manifest.get("timings", {}).get("seconds")
         row["folder"] = str(run_dir)
         rows.append(row)
-        folders[(config["task"], config["configuration"], config["seed"])] = run_dir
-    return pd.DataFrame(rows), folders
+    return pd.DataFrame(rows)
 
 
 def _fmt(value: object) -> str:
@@ -77,7 +75,7 @@ def write(root: Path, out: Path | None = None) -> Report:
     root = Path(root)
     if not root.exists():
         raise SpecError(f"run folder {str(root)!r} does not exist")
-    table, folders = collect(root)
+    table = collect(root)
     if table.empty:
         raise SpecError(f"no finished runs under {str(root)!r}")
     out = Path(out or root)
@@ -104,7 +102,7 @@ def write(root: Path, out: Path | None = None) -> Report:
     markdown = out / "report.md"
     csv = out / "report.csv"
     table.to_csv(csv, index=False)
-    figures = _figures(folders, out / "figures") + env_figures
+    figures = _grid_figures(table, out / "figures") + env_figures
     parts += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figures]
     markdown.write_text("\n".join(parts) + "\n")
     return Report(markdown=markdown, csv=csv, figures=figures, table=table)
@@ -156,18 +154,18 @@ def _best_sweep_points(rows: pd.DataFrame) -> list[str]:
     return lines + ([""] if lines else [])
 
 
-def _figures(folders: dict[tuple[str, str, int], Path], where: Path) -> list[Path]:
+def _grid_figures(table: pd.DataFrame, where: Path) -> list[Path]:
     """Per grid task: V* and the V_config of each configuration that is not a sweep point
     (first seed); Figures 1 and 2 of the paper when the fig1 runs are there."""
     by_task: dict[str, dict[str, pd.DataFrame]] = {}
-    for (task, config, _seed), run_dir in sorted(folders.items(), key=lambda kv: kv[0][2]):
-        if "=" in config or config in by_task.get(task, {}):
+    for row in table.sort_values("seed").itertuples():
+        config = row.configuration
+        values_path = Path(row.folder) / "values.parquet"
+        if "=" in config or config in by_task.get(row.task, {}) or not values_path.exists():
             continue
-        if not (run_dir / "values.parquet").exists():
-            continue
-        values = pd.read_parquet(run_dir / "values.parquet")
+        values = pd.read_parquet(values_path)
         if plots.is_grid(values):
-            by_task.setdefault(task, {})[config] = values
+            by_task.setdefault(row.task, {})[config] = values
     figures = [
         plots.task_heatmaps(runs, f"{task}: value functions", where / f"{slug(task)}.png")
         for task, runs in sorted(by_task.items())
