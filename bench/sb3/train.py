@@ -100,7 +100,7 @@ def train(
     spaces = (core.observation_space, core.action_space)
     ppo = budget.ppo | {"gamma": task.gamma}
 
-    def new(region: int, role: str, stage_index: int) -> PPOController:
+    def new(region: int, stage_index: int) -> PPOController:
         controller_seed = seed * 1000 + stage_index * 10 + region
         if region in given:
             return GivenController(given[region], *spaces, ppo, controller_seed)
@@ -124,7 +124,7 @@ def train(
     )
     for stage_index, stage in enumerate(stages):
         controllers = {
-            r: final[r] if role == FROZEN else new(r, role, stage_index)
+            r: final[r] if role == FROZEN else new(r, stage_index)
             for r, role in stage.roles.items()
         }
         learning = {r for r, role in stage.roles.items() if role != FROZEN}
