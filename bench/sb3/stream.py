@@ -71,11 +71,21 @@ class SharedStream:
         self._task_return = np.zeros(n_envs)
         self._task_length = np.zeros(n_envs, dtype=np.int64)
 
+    @property
+    def obs(self) -> np.ndarray:
+        return self._obs
+
+    @obs.setter
+    def obs(self, value: np.ndarray) -> None:
+        # The regions of the current observations are kept from step to step (one BT tick each).
+        self._obs = value
+        self._region = self.regions(value)
+
     def collect(self, n_steps: int) -> dict[int, Batch]:
         store = {r: _Transitions() for r in self.controllers}
         for t in range(n_steps):
             obs = self.obs
-            region = self.regions(obs)
+            region = self._region
             actions = np.zeros((self.n, *self.core.action_space.shape), dtype=np.float32)
             acted = {}
             for r, controller in self.controllers.items():
@@ -134,7 +144,8 @@ class SharedStream:
             if done.any():
                 self.core.reset(np.flatnonzero(done))
                 next_obs = self.core.observe()
-            self.obs = next_obs
+                next_region[done] = self.regions(next_obs[done])
+            self._obs, self._region = next_obs, next_region
         self.steps += n_steps * self.n
         return {r: self._batch(r, store[r]) for r in self.controllers if len(store[r])}
 
