@@ -34,7 +34,8 @@ class ComposedPolicy:
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float32).reshape(-1, observation.shape[-1])
-        actions = np.zeros((len(obs), 2), dtype=np.float32)
+        shape = next(iter(self.controllers.values())).model.action_space.shape
+        actions = np.zeros((len(obs), *shape), dtype=np.float32)
         for pick, controller in self._split(obs):
             actions[pick] = controller.act(obs[pick], deterministic=deterministic)[0]
         return actions, None

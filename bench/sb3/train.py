@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from btbench.errors import BtbenchError, SpecError
 from btbench.method import Method
+from btbench.sb3.evaluate import ComposedPolicy
 from btbench.sb3.learners import GivenController, PPOController
 from btbench.sb3.stream import SharedStream
 from btbench.task import EnvTask
@@ -128,12 +129,13 @@ def train(
             for r, role in stage.roles.items()
         }
         learning = {r for r, role in stage.roles.items() if role != FROZEN}
+        composed = ComposedPolicy(controllers, regions)
         stream = SharedStream(
             task,
             controllers,
             regions,
             rewards=_rewards(task, method.monolithic),
-            boundary_value=_boundary(task, method, stage.roles, controllers, regions),
+            boundary_value=_boundary(task, method, stage.roles, composed),
             n_envs=budget.n_envs,
             seed=seed * 7919 + stage_index,
         )
@@ -148,7 +150,8 @@ def train(
             done_steps += chunk
             bar.update(chunk)
             while done_steps >= next_probe:
-                probes.append(_probe(controllers, regions, probes_obs, done_steps, stage_index))
+                values = composed.value(probes_obs)
+                probes.append({"step": done_steps, "stage": stage_index, "values": values})
                 next_probe += every
         for r, role in stage.roles.items():
             if role == LEARN:
@@ -184,21 +187,16 @@ def _rewards(task: EnvTask, monolithic: bool):
     return rewards
 
 
-def _boundary(task: EnvTask, method: Method, roles: dict, controllers: dict, regions):
+def _boundary(task: EnvTask, method: Method, roles: dict, composed: ComposedPolicy):
     """v_plus of a forward crossing out of each region, by the method's rule (local helpers
-    always use the local completion reward)."""
+    always use the local completion reward); next values come from the region containing s'."""
 
     def value(region: int, next_obs: np.ndarray) -> np.ndarray:
         if roles.get(region) == HELPER:
             return np.full(len(next_obs), task.local_completion_reward)
 
         def next_value() -> np.ndarray:
-            nr = regions(next_obs)
-            out = np.zeros(len(next_obs))
-            for r in np.unique(nr[nr >= 0]):
-                pick = nr == r
-                out[pick] = task.gamma * controllers[int(r)].value(next_obs[pick])
-            return out
+            return task.gamma * composed.value(next_obs)
 
         v = method.boundary_value(task.local_completion_reward, next_value)
         return np.broadcast_to(np.asarray(v, dtype=np.float64), (len(next_obs),)).copy()
@@ -216,16 +214,6 @@ def _check_finite(values: np.ndarray, task: EnvTask, region: int, step: int) -> 
             f"NaN or inf in training of {task.name} region {task.region_order[region]!r} "
             f"at step {step}"
         )
-
-
-def _probe(controllers, regions, obs: np.ndarray, step: int, stage: int) -> dict[str, Any]:
-    region = regions(obs)
-    value = np.zeros(len(obs), dtype=np.float32)
-    for r, controller in controllers.items():
-        pick = region == r
-        if pick.any():
-            value[pick] = controller.value(obs[pick])
-    return {"step": step, "stage": stage, "values": value}
 
 
 def _region_curve(stream, task, method, stage: int, offset: int) -> pd.DataFrame:
