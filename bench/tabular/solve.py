@@ -52,16 +52,21 @@ def optimum(task: TabularTask, given: dict[int, np.ndarray]) -> tuple[np.ndarray
     return value_iteration(task.mdp, allowed_actions(task, given))
 
 
-def check_optimal_flow(task: TabularTask, given: dict[int, np.ndarray] | None = None) -> None:
+def check_optimal_flow(
+    task: TabularTask,
+    given: dict[int, np.ndarray] | None = None,
+    optimal_values: tuple[np.ndarray, np.ndarray] | None = None,
+) -> None:
     """Lemma 3's condition: an optimal policy exists whose transitions never go to a lower region.
 
     That holds when every live state has an optimal action all of whose successors lie in the
     same or a higher region (or are terminal); ties with backward moves are allowed. Raises
     RegionOrderError naming the first state where every optimal action can go backwards.
+    `optimal_values` (V*, Q*) of the constrained P0 are computed here when not given.
     """
     given = given or {}
     allowed = allowed_actions(task, given)
-    v_star, q_star = optimum(task, given)
+    v_star, q_star = optimal_values or optimum(task, given)
     optimal = (q_star >= v_star - TIE_TOLERANCE) & allowed.T  # (A, S)
     successor_region = np.where(task.region >= 0, task.region, np.iinfo(np.int64).max)
     backward = (task.mdp.P > 0) & (successor_region[None, None, :] < task.region[None, :, None])
@@ -92,9 +97,9 @@ def boundary_values(
 
 def solve(task: TabularTask, method: Method, given_names: tuple[str, ...] = ()) -> Solution:
     given = task.given(given_names)
-    check_optimal_flow(task, given)
     mdp = task.mdp
     v_star, q_star = optimum(task, given)
+    check_optimal_flow(task, given, (v_star, q_star))
     if method.monolithic:
         policy = greedy(q_star)
         value = v_star.copy()
