@@ -3,6 +3,7 @@ Figures 6 (scene), 8-9 (training reward per sub-behaviour) and 10 (value-functio
 
 from __future__ import annotations
 
+import functools
 import os
 import subprocess
 import sys
@@ -29,7 +30,13 @@ class Run:
     folder: Path
 
     def table(self, name: str) -> pd.DataFrame:
-        return pd.read_parquet(self.folder / f"{name}.parquet")
+        """A table of the run, read once per report (callers must not modify it)."""
+        return _read(str(self.folder / f"{name}.parquet"))
+
+
+@functools.lru_cache(maxsize=256)
+def _read(path: str) -> pd.DataFrame:
+    return pd.read_parquet(path)
 
 
 def _pm(values: pd.Series) -> str:
@@ -75,6 +82,7 @@ def section(
 ) -> tuple[list[str], list[Path]]:
     """Markdown lines of the task's Table II (with the published row under each configuration
     whose name starts with a key of `paper`) and the figures drawn for it."""
+    _read.cache_clear()  # a rerun may have rewritten a run folder since the last report
     configs = list(dict.fromkeys(r.configuration for r in runs))
     vf = distances(runs, layouts)
     final_vf = vf.sort_values("step").groupby(["configuration", "seed"]).last().reset_index()
