@@ -11,7 +11,14 @@ import numpy as np
 from btbench.bt import BT, Action, Condition, Fallback, Sequence
 from btbench.task import EnvGivenController, EnvTask
 from btbench.tasks.pushbox.batch import PushBoxBatch
-from btbench.tasks.pushbox.env import CONFIG, STEP_COST, PushBoxConfig, PushBoxEnv, observe
+from btbench.tasks.pushbox.env import (
+    CONFIG,
+    STEP_COST,
+    PushBoxConfig,
+    PushBoxEnv,
+    observe,
+    sample_layouts,
+)
 from btbench.tasks.pushbox.manual import push_manual
 
 ENV_ID = "btbench/PushBox-v0"
@@ -36,8 +43,6 @@ def push_bt(config: PushBoxConfig = CONFIG) -> BT:
 
 def probe_observations(config: PushBoxConfig = CONFIG, seed: int = 12345) -> np.ndarray:
     """(100 * 625, 8) probe observations: box and goal from 100 layouts, agent at rest on a grid."""
-    from btbench.tasks.pushbox.env import sample_layouts
-
     layouts = sample_layouts(np.random.default_rng(seed), PROBE_LAYOUTS, config)
     edge = config.half_size - config.agent_margin
     xs = np.linspace(-edge, edge, PROBE_GRID)

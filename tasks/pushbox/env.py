@@ -12,7 +12,7 @@ gymnasium env (one state) and the batched evaluator (many states): same state, s
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import gymnasium as gym
 import mujoco
@@ -257,7 +257,3 @@ class PushBoxEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-
-
-def describe(config: PushBoxConfig = CONFIG) -> dict:
-    return asdict(config) | {"push_distance": config.push_distance}
