@@ -3,7 +3,7 @@
 A method states its rules once and every backend applies them (DESIGN.md, "Method"):
 - `boundary_value`: v_plus of a forward crossing in the Restriction (Definition 2);
 - `cooperative_weight`: eta of a cooperative actor objective eta * Q_own + (1 - eta) * Q_next,
-  or None for a plain actor;
+  or None for a plain actor; `blend_within`: where it blends (inf: at every state);
 - `monolithic`: one controller for the whole task instead of one per region;
 - `trains_backwards`: the boundary value reads the next regions' values, so a learning backend
   trains regions one at a time from the last to the first (Lemma 3) instead of all at once.
@@ -18,6 +18,7 @@ validated in `__post_init__`, and these rules. Register it in the entry-point gr
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
@@ -59,6 +60,11 @@ class Method:
 
     def cooperative_weight(self) -> float | None:
         return None
+
+    def blend_within(self) -> float:
+        """Where a cooperative objective blends: within this distance of the region's exit
+        boundary (the task's `boundary_distance`); inf = at every state."""
+        return math.inf
 
     def describe(self) -> str:
         return (self.__doc__ or self.name).strip().splitlines()[0]

@@ -41,7 +41,8 @@ def _sb3(task: Any, method: Any, cell: Cell, folder: Path) -> dict[str, Any]:
     from btbench.sb3.run import run
 
     torch.set_num_threads(1)  # one core per run; runs go in parallel instead
-    return run(task, method, cell.configuration.given, cell.budget, cell.seed, folder)
+    config = cell.configuration
+    return run(task, method, config.given, cell.budget, cell.seed, folder, config.algorithm)
 
 
 # Imported lazily: a tabular suite never loads torch.

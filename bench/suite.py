@@ -15,7 +15,8 @@ from btbench.errors import BtbenchError, SpecError
 
 TIERS = ("smoke", "nightly", "paper")
 _SUITE_KEYS = {"name", "description", "tasks", "seeds", "configuration", "tiers"}
-_CONFIG_KEYS = {"name", "method", "params", "sweep", "given", "tasks"}
+_CONFIG_KEYS = {"name", "method", "params", "sweep", "given", "tasks", "algorithm"}
+ALGORITHMS = ("ppo", "sac")  # the learning backend's base algorithm; PPO is the paper's
 
 
 @dataclass(frozen=True)
@@ -26,6 +27,7 @@ class Configuration:
     method: str
     params: dict[str, Any] = field(default_factory=dict)
     given: tuple[str, ...] = ()
+    algorithm: str = "ppo"
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,7 @@ class Cell:
             "method": c.method,
             "params": c.params,
             "given": list(c.given),
+            "algorithm": c.algorithm,
             "seed": self.seed,
             "tier": self.tier,
             "budget": self.budget,
@@ -185,6 +188,15 @@ def _expand(raw: Any, tasks: list[str], fail: Any) -> list[tuple[str, Configurat
     for task in config_tasks:
         if task not in tasks:
             raise fail(f"configuration {name!r} names task {task!r}, not in the suite's tasks")
+    algorithm = raw.get("algorithm", ALGORITHMS[0])
+    if algorithm not in ALGORITHMS:
+        raise fail(
+            f"configuration {name!r}: unknown algorithm {algorithm!r}; one of {list(ALGORITHMS)}"
+        )
+    learned = [t for t in config_tasks if registry.task(t).backend != "tabular"]
+    if "algorithm" in raw and len(learned) < len(config_tasks):
+        exact = next(t for t in config_tasks if t not in learned)
+        raise fail(f"configuration {name!r}: task {exact!r} is solved exactly, no algorithm")
     points = [
         dict(zip(sweep, values, strict=True)) for values in itertools.product(*sweep.values())
     ]
@@ -193,12 +205,15 @@ def _expand(raw: Any, tasks: list[str], fail: Any) -> list[tuple[str, Configurat
         merged = {**params, **point}
         label = name + "".join(f" {k}={v}" for k, v in point.items())
         try:
-            method(merged)  # validates names, types and ranges now, before anything runs
+            instance = method(merged)  # validates names, types and ranges before anything runs
+            if learned and instance.cooperative_weight() is not None and algorithm != "sac":
+                raise SpecError(f"{method_name} blends Q critics: it needs algorithm = 'sac'")
             for task in config_tasks:
                 registry.task(task).given(given)
         except BtbenchError as exc:
             raise fail(f"configuration {label!r}: {exc}") from None
         out.extend(
-            (task, Configuration(label, method_name, merged, given)) for task in config_tasks
+            (task, Configuration(label, method_name, merged, given, algorithm))
+            for task in config_tasks
         )
     return out

@@ -136,6 +136,9 @@ class EnvTask:
     given_controllers: dict[str, EnvGivenController] = field(default_factory=dict)
     # Published results to print beside ours: configuration-name prefix -> Table II cells.
     paper_table: dict[str, dict[str, str]] = field(default_factory=dict)
+    # (region, obs) -> distance of each state to that region's exit boundary (for a
+    # cooperative objective that blends only near the boundary); None if the task has none.
+    boundary_distance: Callable[[int, np.ndarray], np.ndarray] | None = None
     backend: str = "sb3"
 
     def __post_init__(self) -> None:

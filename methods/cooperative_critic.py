@@ -15,6 +15,7 @@ the next agent wants, but nothing of what the agents after it want (the paper's 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,10 +27,19 @@ from btbench.method import Method, NextValue, param
 @dataclass(frozen=True)
 class CooperativeParams:
     eta: float = param(0.5, "cooperative ratio: weight of the own critic, in [0, 1]")
+    blend_within: float = param(
+        math.inf,
+        "blend only within this distance of the region's exit (task units, e.g. m); "
+        "inf (default, as CCP) blends at every state",
+    )
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.eta <= 1.0:
             raise ParameterError(f"cooperative-critic: eta must be in [0, 1], got {self.eta}")
+        if not self.blend_within > 0.0:
+            raise ParameterError(
+                f"cooperative-critic: blend_within must be > 0, got {self.blend_within}"
+            )
 
 
 class CooperativeCritic(Method):
@@ -43,3 +53,6 @@ class CooperativeCritic(Method):
 
     def cooperative_weight(self) -> float | None:
         return self.params.eta
+
+    def blend_within(self) -> float:
+        return self.params.blend_within

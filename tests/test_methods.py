@@ -1,5 +1,7 @@
 """Method plugins: declared parameters, validation and registration."""
 
+import math
+
 import pytest
 
 from btbench import registry
@@ -37,6 +39,16 @@ def test_parameters_are_checked_by_name_and_type():
 
 
 def test_declared_parameters_are_listed_with_docs():
-    ((name, kind, default, doc),) = describe_params(registry.method_class("cooperative-critic"))
-    assert (name, kind, default) == ("eta", "float", 0.5)
-    assert "cooperative ratio" in doc
+    eta, within = describe_params(registry.method_class("cooperative-critic"))
+    assert eta[:3] == ("eta", "float", 0.5)
+    assert "cooperative ratio" in eta[3]
+    assert within[:3] == ("blend_within", "float", math.inf)
+    assert "every state" in within[3]
+
+
+def test_blend_within_must_be_positive():
+    ccp = registry.method_class("cooperative-critic")
+    assert ccp({"blend_within": 0.5}).blend_within() == 0.5
+    assert ccp().blend_within() == math.inf
+    with pytest.raises(ParameterError, match="blend_within must be > 0"):
+        ccp({"blend_within": 0.0})

@@ -3,9 +3,12 @@
 SAC's `train()` computes its actor loss from `self.critic(obs, actions_pi)`, with actions that
 carry gradients from the actor, and its critic loss from `self.critic(obs, replay_actions)`,
 with actions that do not. `BlendedCritic` stands in for `model.critic`: on the actor's path it
-returns eta * Q_own + (1 - eta) * Q_next, Q_next from the next region's critic, frozen (no
-gradient reaches it, and it is not a parameter of this model, so neither the optimizer nor the
-target update touch it); on the critic's path it is the own critic unchanged. With eta = 1 the
+returns eta * Q_own + (1 - eta) * Q_next, Q_next from the next region's critic, frozen: it is
+called with detached copies of its parameters (`torch.func.functional_call`), so the actor's
+gradient flows through the actions into Q_next but never into the next critic's parameters,
+while the next region keeps training that critic on its own; it is not a parameter of this
+model, so neither the optimizer nor the target update touch it. On the critic's path it is the
+own critic unchanged. With eta = 1 the
 actor loss is exactly SAC's own.
 
 Because eta >= 0, min_i(eta * Q_i + c) = eta * min_i Q_i + c, so blending each of SAC's twin
@@ -33,7 +36,6 @@ class BlendedCritic(nn.Module):
         self.own = own
         self.eta = eta
         self.where = where
-        next_critic.requires_grad_(False)
         self._next = (next_critic,)  # a tuple: not registered as a submodule or parameter
 
     @property
@@ -48,7 +50,9 @@ class BlendedCritic(nn.Module):
         own = self.own(obs, actions)
         if not actions.requires_grad:  # the critic loss on replay actions: own critic only
             return own
-        q_next = th.min(th.cat(self.next_critic(obs, actions), dim=1), dim=1, keepdim=True)[0]
+        frozen = {k: v.detach() for k, v in self.next_critic.named_parameters()}
+        q_next = th.func.functional_call(self.next_critic, frozen, (obs, actions))
+        q_next = th.min(th.cat(q_next, dim=1), dim=1, keepdim=True)[0]
         eta = th.full_like(q_next, self.eta)
         if self.where is not None:
             eta = th.where(self.where(obs).reshape(-1, 1), eta, th.ones_like(eta))

@@ -48,6 +48,29 @@ class Batch:
     def __len__(self) -> int:
         return len(self.obs)
 
+    @property
+    def targets(self) -> np.ndarray:
+        return self.returns
+
+
+@dataclass
+class Replay:
+    """One region's transitions from a chunk of the shared stream, for an off-policy learner;
+    `dones` marks the ends of the region's restriction episodes (not time-outs)."""
+
+    obs: np.ndarray
+    actions: np.ndarray  # scaled to [-1, 1]
+    rewards: np.ndarray
+    next_obs: np.ndarray
+    dones: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    @property
+    def targets(self) -> np.ndarray:
+        return self.rewards
+
 
 class _SpacesEnv(VecEnv):
     """The spaces SB3 needs to build a model; never stepped."""
@@ -68,6 +91,7 @@ class PPOController:
     """A learned region: acts by its PPO policy and learns from its own transitions only."""
 
     given = False
+    on_policy = True
 
     def __init__(
         self, observation_space: gym.Space, action_space: gym.Space, ppo: dict[str, Any], seed: int

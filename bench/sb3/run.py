@@ -44,10 +44,16 @@ def table2(episodes: pd.DataFrame) -> dict[str, float]:
 
 
 def run(
-    task: EnvTask, method: Method, given: tuple[str, ...], budget_raw: dict, seed: int, folder: Path
+    task: EnvTask,
+    method: Method,
+    given: tuple[str, ...],
+    budget_raw: dict,
+    seed: int,
+    folder: Path,
+    algorithm: str = "ppo",
 ) -> dict[str, pd.DataFrame]:
     budget = Budget.from_dict(budget_raw)
-    trained = train(task, method, given, budget, seed)
+    trained = train(task, method, given, budget, seed, algorithm=algorithm)
     policy = ComposedPolicy(trained.controllers, trained.regions)
     episodes = evaluate(task.make_batch, policy, budget.eval_episodes, EVAL_SEED)
     models = folder / "models"

@@ -5,7 +5,9 @@ Each region's steps form episodes of its Restriction (Definition 2): a forward c
 the region's episode as `terminated` with reward r + v_plus(s') (so it is not bootstrapped
 again), a backward crossing ends it with the task's failure reward, the task's own success or
 failure ends it with the task's success or failure reward, and a time-out ends it as truncated
-(bootstrapped with the region's value). GAE runs per region over these episodes.
+(bootstrapped with the region's value). GAE runs per region over these episodes for an
+on-policy learner (PPO); an off-policy learner (SAC) gets the transitions with `dones` marking
+the ends of its region's episodes.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from btbench.sb3.learners import Batch, PPOController
+from btbench.sb3.learners import Batch, PPOController, Replay
 from btbench.task import EnvTask
 
 BoundaryValue = Callable[[int, np.ndarray], np.ndarray]  # (region, next obs) -> v_plus
@@ -81,7 +83,7 @@ class SharedStream:
         self._obs = value
         self._region = self.regions(value)
 
-    def collect(self, n_steps: int) -> dict[int, Batch]:
+    def collect(self, n_steps: int) -> dict[int, Batch | Replay]:
         store = {r: _Transitions() for r in self.controllers}
         for t in range(n_steps):
             obs = self.obs
@@ -108,11 +110,15 @@ class SharedStream:
                 reward[backward] += self.task.failure_reward
                 ends = terminated[idx] | crossed
                 end = ends | truncated[idx] | (t == n_steps - 1)
-                next_values = np.zeros(idx.size)
-                live = ~ends
-                if live.any():
-                    next_values[live] = self.controllers[r].value(next_obs[idx[live]])
-                store[r].add(obs[idx], raw, reward, values, log_probs, next_values, ends, end, idx)
+                if self.controllers[r].on_policy:
+                    next_values = np.zeros(idx.size)
+                    live = ~ends
+                    if live.any():
+                        next_values[live] = self.controllers[r].value(next_obs[idx[live]])
+                    columns = (values, log_probs, next_values, ends, end, idx)
+                    store[r].add(obs[idx], raw, reward, *columns)
+                else:
+                    store[r].add(obs[idx], raw, reward, next_obs[idx], ends)
                 self._region_return[idx] += reward
                 self._region_length[idx] += 1
                 finished = idx[ends | truncated[idx]]
@@ -149,9 +155,12 @@ class SharedStream:
         self.steps += n_steps * self.n
         return {r: self._batch(r, store[r]) for r in self.controllers if len(store[r])}
 
-    def _batch(self, region: int, transitions: _Transitions) -> Batch:
+    def _batch(self, region: int, transitions: _Transitions) -> Batch | Replay:
         controller = self.controllers[region]
         columns = [np.concatenate(c) for c in zip(*transitions.parts, strict=True)]
+        if not controller.on_policy:
+            obs, actions, reward, next_obs, ends = columns
+            return Replay(obs, actions, reward, next_obs, ends.astype(np.float32))
         obs, raw, reward, values, log_probs, next_values, ends, end, env = columns
         step = np.concatenate([np.full(len(p[0]), k) for k, p in enumerate(transitions.parts)])
         order = np.lexsort((step, env))  # each env's transitions in time order

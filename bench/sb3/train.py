@@ -23,12 +23,15 @@ from tqdm import tqdm
 
 from btbench.errors import BtbenchError, SpecError
 from btbench.method import Method
+from btbench.sb3.cooperative import make_cooperative
 from btbench.sb3.evaluate import ComposedPolicy
 from btbench.sb3.learners import GivenController, PPOController
+from btbench.sb3.sac import SACController
 from btbench.sb3.stream import SharedStream
 from btbench.task import EnvTask
 
 LEARN, HELPER, FROZEN = "learn", "helper", "frozen"
+Controller = PPOController | SACController
 
 
 class TrainingDiverged(BtbenchError):
@@ -42,7 +45,8 @@ class Budget:
     n_steps: int = 256  # steps of the shared stream per update
     checkpoints: int = 5  # value probes over training (paper Figure 10)
     eval_episodes: int = 1000
-    ppo: dict[str, Any] = field(default_factory=dict)
+    ppo: dict[str, Any] = field(default_factory=dict)  # PPO settings over PPO_DEFAULTS
+    sac: dict[str, Any] = field(default_factory=dict)  # SAC settings over SAC_DEFAULTS
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> Budget:
@@ -78,7 +82,7 @@ def plan(method: Method, task: EnvTask, given: dict, budget: Budget) -> list[Sta
 
 @dataclass
 class Trained:
-    controllers: dict[int, PPOController]
+    controllers: dict[int, Controller]
     regions: Any  # obs -> region index
     curves: pd.DataFrame
     episodes: pd.DataFrame  # full-task episodes seen in training
@@ -93,18 +97,27 @@ def train(
     budget: Budget,
     seed: int,
     progress: bool = True,
+    algorithm: str = "ppo",
 ) -> Trained:
+    if algorithm not in ("ppo", "sac"):
+        raise SpecError(f"unknown algorithm {algorithm!r}; one of ['ppo', 'sac']")
+    eta = method.cooperative_weight()
+    if eta is not None and algorithm != "sac":
+        raise SpecError(f"{method.name} blends Q critics: it needs algorithm 'sac'")
     th.manual_seed(seed)
     given = task.given(given_names)
     stages = plan(method, task, given, budget)
     core = task.make_batch(1)
     spaces = (core.observation_space, core.action_space)
     ppo = budget.ppo | {"gamma": task.gamma}
+    sac = budget.sac | {"gamma": task.gamma}
 
-    def new(region: int, stage_index: int) -> PPOController:
+    def new(region: int, stage_index: int) -> Controller:
         controller_seed = seed * 1000 + stage_index * 10 + region
-        if region in given:
+        if region in given:  # policy evaluation by a V critic, whatever the algorithm
             return GivenController(given[region], *spaces, ppo, controller_seed)
+        if algorithm == "sac":
+            return SACController(*spaces, sac, controller_seed)
         return PPOController(*spaces, ppo, controller_seed)
 
     regions = _single_region if method.monolithic else task.region_of
@@ -129,6 +142,8 @@ def train(
             for r, role in stage.roles.items()
         }
         learning = {r for r, role in stage.roles.items() if role != FROZEN}
+        if eta is not None:
+            _cooperate(task, method, controllers, eta)
         composed = ComposedPolicy(controllers, regions)
         stream = SharedStream(
             task,
@@ -144,7 +159,7 @@ def train(
             batches = stream.collect(budget.n_steps)
             remaining = 1.0 - stream.steps / stage.steps
             for r in learning & set(batches):
-                _check_finite(batches[r].returns, task, r, stream.steps)
+                _check_finite(batches[r].targets, task, r, stream.steps)
                 controllers[r].train(batches[r], max(remaining, 0.0))
                 _check_finite(_parameters(controllers[r]), task, r, stream.steps)
             done_steps += chunk
@@ -167,6 +182,29 @@ def train(
         probes=pd.DataFrame(probes),
         seconds=time.perf_counter() - t0,
     )
+
+
+def _cooperate(task: EnvTask, method: Method, controllers: dict, eta: float) -> None:
+    """CCP: each region's actor objective blends in the next region's critic (frozen)."""
+    within = method.blend_within()
+    if np.isfinite(within) and task.boundary_distance is None:
+        raise SpecError(f"task {task.name!r} defines no boundary distance for blend_within")
+    for region in range(task.n_regions - 1):
+        own, nxt = controllers[region], controllers[region + 1]
+        if own.given:
+            continue
+        if nxt.given or nxt.on_policy:
+            raise SpecError(
+                f"{method.name}: region {task.region_order[region + 1]!r} has no Q critic "
+                "to blend (a given controller or an on-policy learner)"
+            )
+        where = None
+        if np.isfinite(within):
+
+            def where(obs: th.Tensor, region: int = region) -> th.Tensor:
+                return th.as_tensor(task.boundary_distance(region, obs.numpy()) < within)
+
+        make_cooperative(own.model, nxt.policy.critic, eta, where)
 
 
 def _single_region(obs: np.ndarray) -> np.ndarray:
@@ -204,7 +242,7 @@ def _boundary(task: EnvTask, method: Method, roles: dict, composed: ComposedPoli
     return value
 
 
-def _parameters(controller: PPOController) -> np.ndarray:
+def _parameters(controller: Controller) -> np.ndarray:
     return np.concatenate([p.detach().numpy().ravel() for p in controller.policy.parameters()])
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from btbench.errors import RegionOrderError
+from btbench.errors import RegionOrderError, SpecError
 from btbench.method import Method
 from btbench.tabular.mdp import (
     TIE_TOLERANCE,
@@ -125,6 +125,8 @@ def _solve_regions(
     value = np.zeros(mdp.n_states)
     region_policies: dict[int, np.ndarray] = {}
     eta = method.cooperative_weight()
+    if eta is not None and np.isfinite(method.blend_within()):
+        raise SpecError(f"{method.name}: the tabular backend blends at every state (blend_within)")
     for i in reversed(range(task.n_regions)):
         states = task.region == i
         own_boundary = method.boundary_value(task.local_completion_reward, lambda: gamma * value)
