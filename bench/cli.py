@@ -52,7 +52,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    made = report.write(Path(args.run_dir), Path(args.out) if args.out else None)
+    made = report.write([Path(d) for d in args.run_dir], Path(args.out) if args.out else None)
     print(made.markdown.read_text())
     print(f"wrote {made.markdown}, {made.csv} and {len(made.figures)} figures")
     return 0
@@ -69,8 +69,8 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPUs)")
     run.set_defaults(func=_run)
     rep = sub.add_parser("report", help="tables and figures from finished runs")
-    rep.add_argument("run_dir")
-    rep.add_argument("--out", help="where to write (default: RUN_DIR)")
+    rep.add_argument("run_dir", nargs="+", help="sweep folders; several join one report")
+    rep.add_argument("--out", help="where to write (default: the first RUN_DIR)")
     rep.set_defaults(func=_report)
     return p
 

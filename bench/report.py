@@ -46,6 +46,8 @@ def collect(root: Path) -> pd.DataFrame:
         metrics = pd.read_parquet(metrics_path).iloc[0].to_dict()
         row = {k: config[k] for k in KEYS} | metrics
         row["given"] = ",".join(config.get("given", []))
+        row["algorithm"] = config.get("algorithm", "ppo")  # manifests before issue 4: PPO
+        row["params"] = json.dumps(config.get("params", {}), sort_keys=True)
         row["seconds"] = manifest.get("timings", {}).get("seconds")
         row["folder"] = str(run_dir)
         rows.append(row)
@@ -71,20 +73,27 @@ def markdown_table(frame: pd.DataFrame, columns: list[tuple[str, str]]) -> str:
     return "\n".join(lines)
 
 
-def write(root: Path, out: Path | None = None) -> Report:
-    root = Path(root)
-    if not root.exists():
-        raise SpecError(f"run folder {str(root)!r} does not exist")
-    table = collect(root)
+def write(roots: Path | list[Path], out: Path | None = None) -> Report:
+    """One report over the finished runs under one or more sweep folders (e.g. a SAC suite and
+    the PPO `pushbox` suite side by side: a task's table then holds the rows of both)."""
+    roots = [Path(r) for r in (roots if isinstance(roots, list | tuple) else [roots])]
+    for root in roots:
+        if not root.exists():
+            raise SpecError(f"run folder {str(root)!r} does not exist")
+    table = pd.concat([collect(root) for root in roots], ignore_index=True)
     if table.empty:
-        raise SpecError(f"no finished runs under {str(root)!r}")
-    out = Path(out or root)
+        raise SpecError(f"no finished runs under {', '.join(repr(str(r)) for r in roots)}")
+    out = Path(out or roots[0])
     out.mkdir(parents=True, exist_ok=True)
-    sweep = _sweep_info(root)
-    rank = {name: i for i, name in enumerate(sweep.get("configurations", []))}
+    sweeps = [_sweep_info(root) for root in roots]
+    order = [name for sweep in sweeps for name in sweep.get("configurations", [])]
+    rank = {name: i for i, name in reversed(list(enumerate(order)))}
     table["_rank"] = table["configuration"].map(rank).fillna(len(rank))
     table = table.sort_values(["task", "_rank", "configuration", "seed"]).drop(columns="_rank")
-    title = f"suite {sweep['suite']}, tier {sweep['tier']}" if sweep else str(root)
+    title = "; ".join(
+        f"suite {s['suite']}, tier {s['tier']}" if s else str(r)
+        for s, r in zip(sweeps, roots, strict=True)
+    )
     parts = [f"# btbench report: {title}", ""]
     metric_columns = [c for c, _ in TABULAR_COLUMNS]
     env_figures: list[Path] = []
@@ -116,6 +125,8 @@ def _env_section(task: str, rows: pd.DataFrame, figures: Path) -> tuple[list[str
             given=tuple(g for g in row.given.split(",") if g),
             seed=int(row.seed),
             folder=Path(row.folder),
+            algorithm=row.algorithm,
+            params=json.loads(row.params),
         )
         for row in rows.itertuples()
     ]

@@ -7,7 +7,7 @@ import functools
 import os
 import subprocess
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import matplotlib
@@ -28,6 +28,13 @@ class Run:
     given: tuple[str, ...]
     seed: int
     folder: Path
+    algorithm: str = "ppo"
+    params: dict = field(default_factory=dict)
+
+    @property
+    def is_reference(self) -> bool:
+        """The monolithic policy the VF distance is measured to (one per algorithm)."""
+        return self.method == "single" and not self.given
 
     def table(self, name: str) -> pd.DataFrame:
         """A table of the run, read once per report (callers must not modify it)."""
@@ -45,13 +52,13 @@ def _pm(values: pd.Series) -> str:
     return f"{values.mean():.2f} ± {values.std(ddof=0):.2f}"
 
 
-def _reference(runs: list[Run]) -> dict[int, np.ndarray]:
-    """Final probe values of the monolithic policy (pi_E) per seed."""
+def _reference(runs: list[Run]) -> dict[tuple[str, int], np.ndarray]:
+    """Final probe values of the monolithic policy (pi_E) per algorithm and seed."""
     out = {}
     for run in runs:
-        if run.method == "single" and not run.given:
+        if run.is_reference:
             probes = run.table("probes")
-            out[run.seed] = np.asarray(probes["values"].iloc[-1])
+            out[run.algorithm, run.seed] = np.asarray(probes["values"].iloc[-1])
     return out
 
 
@@ -60,10 +67,11 @@ def distances(runs: list[Run], layouts: int) -> pd.DataFrame:
     reference = _reference(runs)
     rows = []
     for run in runs:
-        if run.seed not in reference or (run.method == "single" and not run.given):
+        key = (run.algorithm, run.seed)
+        if key not in reference or run.is_reference:
             continue
         for step, values in run.table("probes")[["step", "values"]].itertuples(index=False):
-            mean, lo, hi = probe_distance(np.asarray(values), reference[run.seed], layouts)
+            mean, lo, hi = probe_distance(np.asarray(values), reference[key], layouts)
             rows.append(
                 {
                     "configuration": run.configuration,
@@ -86,10 +94,13 @@ def section(
     configs = list(dict.fromkeys(r.configuration for r in runs))
     vf = distances(runs, layouts)
     final_vf = vf.sort_values("step").groupby(["configuration", "seed"]).last().reset_index()
+    exits = "better_exit" in runs[0].table("episodes")
     lines = [
         "| configuration | accumulated reward | success duration | failure duration | "
-        "success rate % [95% CI] | IQM success % | VF distance to single [95% CI] | seeds |",
-        "|---|---|---|---|---|---|---|---|",
+        "success rate % [95% CI] | IQM success % | VF distance to single [95% CI] | "
+        + ("better exit % [95% CI] | " if exits else "")
+        + "seeds |",
+        "|---|---|---|---|---|---|---|---|" + ("---|" if exits else ""),
     ]
     for config in configs:
         chosen = [r for r in runs if r.configuration == config]
@@ -107,7 +118,8 @@ def section(
             f"| {_pm(episodes[episodes['success']]['length'])} "
             f"| {_pm(episodes[episodes['failure']]['length'])} "
             f"| {per_seed.mean():.2f} [{lo:.2f}, {hi:.2f}] | {iqm(per_seed):.2f} | {vf_text} "
-            f"| {len(chosen)} |"
+            + (f"| {_ci_text(exit_rates(chosen))} " if exits else "")
+            + f"| {len(chosen)} |"
         )
         published = next((v for k, v in (paper or {}).items() if config.startswith(k)), None)
         if published:
@@ -119,16 +131,110 @@ def section(
         "",
         "Accumulated reward and durations: mean ± std over all evaluation episodes of all seeds;"
         " success rate: mean over seeds with a bootstrap CI across seeds; VF distance: mean"
-        " abs(V_config - V_single) over the probe states at the end of training.",
+        " abs(V_config - V_single) over the probe states at the end of training, single of the"
+        " same algorithm (PPO or SAC)"
+        + (
+            "; better exit: share of the episodes that left the pen by the exit on the far side"
+            " of the box from the goal, mean over seeds."
+            if exits
+            else "."
+        ),
         "",
     ]
+    sweep_lines, eta_figure = eta_sensitivity(task, runs, figures / f"{slug(task)}_eta.png")
+    lines += sweep_lines
     drawn = [
         _training_figure(task, runs, configs, figures / f"{slug(task)}_training.png"),
         _success_figure(task, runs, configs, figures / f"{slug(task)}_success.png"),
     ]
     if not vf.empty:
         drawn.append(_vf_figure(task, vf, figures / f"{slug(task)}_vf_distance.png"))
+    if eta_figure is not None:
+        drawn.append(eta_figure)
     return lines, drawn
+
+
+def exit_rates(runs: list[Run]) -> np.ndarray:
+    """Per seed: % of the episodes that left the pen whose exit was the better one."""
+    rates = []
+    for run in runs:
+        episodes = run.table("episodes")
+        left = episodes[episodes["exit"] != "none"]
+        rates.append(left["better_exit"].mean() * 100 if len(left) else np.nan)
+    return np.array(rates)
+
+
+def _ci_text(values: np.ndarray) -> str:
+    values = values[np.isfinite(values)]
+    if not values.size:
+        return "n/a"
+    lo, hi = bootstrap_ci(values)
+    return f"{values.mean():.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _per_seed(runs: list[Run]) -> dict[str, np.ndarray]:
+    episodes = [run.table("episodes") for run in runs]
+    return {
+        "success": np.array([e["success"].mean() * 100 for e in episodes]),
+        "reward": np.array([e["accumulated_reward"].mean() for e in episodes]),
+    }
+
+
+def eta_sensitivity(task: str, runs: list[Run], path: Path) -> tuple[list[str], Path | None]:
+    """Cooperative-critic's success rate and accumulated reward against eta (means over seeds
+    with 95% CIs), local and vf-chained of the same algorithm as reference lines."""
+    swept = [r for r in runs if r.method == "cooperative-critic" and "eta" in r.params]
+    etas = sorted({r.params["eta"] for r in swept})
+    if len(etas) < 2:
+        return [], None
+    algorithms = sorted({r.algorithm for r in swept})
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    lines = ["Cooperative-critic against eta (mean over seeds [95% CI]):", ""]
+    for algorithm in algorithms:
+        points = []
+        for eta in etas:
+            chosen = [r for r in swept if r.algorithm == algorithm and r.params["eta"] == eta]
+            if chosen:
+                points.append((eta, _per_seed(chosen)))
+        lines.append(
+            f"- {algorithm.upper()}: "
+            + "; ".join(
+                f"eta={eta:g}: success {_ci_text(v['success'])} %, reward {_ci_text(v['reward'])}"
+                for eta, v in points
+            )
+        )
+        for k, key in enumerate(("success", "reward")):
+            x = np.array([eta for eta, _ in points])
+            mean = np.array([v[key].mean() for _, v in points])
+            cis = np.array([bootstrap_ci(v[key]) for _, v in points])
+            axes[k].errorbar(
+                x,
+                mean,
+                yerr=[mean - cis[:, 0], cis[:, 1] - mean],
+                marker="o",
+                capsize=3,
+                label=f"cooperative-critic ({algorithm})",
+            )
+            for method, style in (("local", ":"), ("vf-chained", "--")):
+                ref = [
+                    r
+                    for r in runs
+                    if r.method == method and r.algorithm == algorithm and not r.given
+                ]
+                if ref:
+                    axes[k].axhline(
+                        _per_seed(ref)[key].mean(),
+                        linestyle=style,
+                        color="gray",
+                        label=f"{method} ({algorithm})",
+                    )
+    for ax, label in zip(axes, ("success rate %", "accumulated reward"), strict=True):
+        ax.set_xlabel("eta (weight of the own critic)")
+        ax.set_ylabel(label)
+    axes[0].legend(fontsize=6)
+    fig.suptitle(f"{task}: cooperative-critic eta sensitivity")
+    fig.tight_layout()
+    return lines + [""], _save(fig, path)
 
 
 def _binned(frame: pd.DataFrame, x: str, y: str, bins: int = 30) -> tuple[np.ndarray, np.ndarray]:
@@ -143,8 +249,12 @@ def _binned(frame: pd.DataFrame, x: str, y: str, bins: int = 30) -> tuple[np.nda
 
 def _training_figure(task: str, runs: list[Run], configs: list[str], path: Path) -> Path:
     """Figures 8-9: mean episode reward of each sub-behaviour over training steps."""
-    fig, axes = plt.subplots(1, len(configs), figsize=(3.6 * len(configs), 3.0), squeeze=False)
-    for ax, config in zip(axes[0], configs, strict=True):
+    cols = min(len(configs), 4)
+    rows = -(-len(configs) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.0 * rows), squeeze=False)
+    for ax in axes.ravel()[len(configs) :]:
+        ax.set_visible(False)
+    for ax, config in zip(axes.ravel(), configs, strict=False):
         curves = pd.concat(
             [r.table("curves") for r in runs if r.configuration == config], ignore_index=True
         )
@@ -154,7 +264,8 @@ def _training_figure(task: str, runs: list[Run], configs: list[str], path: Path)
         ax.set_title(config, fontsize=8)
         ax.set_xlabel("env steps", fontsize=7)
         ax.set_ylabel("episode reward", fontsize=7)
-        ax.legend(fontsize=6)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=6)
         ax.tick_params(labelsize=6)
     fig.suptitle(f"{task}: training reward per sub-behaviour", fontsize=9)
     fig.tight_layout()

@@ -55,7 +55,8 @@ def evaluate(
     slots: int = 500,
     progress: bool = False,
 ) -> pd.DataFrame:
-    """One row per episode: seed, accumulated (global) reward, length, success, failure."""
+    """One row per episode: seed, accumulated (global) reward, length, success, failure, and
+    the task's own columns where its core has `episode_extras(slot)` (e.g. the exit taken)."""
     slots = min(slots, episodes)
     core = make_batch(slots)
     episode_of = np.arange(slots)
@@ -64,6 +65,7 @@ def evaluate(
     total = np.zeros(slots)
     rows = []
     active = np.ones(slots, dtype=bool)
+    extras = getattr(core, "episode_extras", lambda slot: {})
     bar = tqdm(total=episodes, desc="evaluate", unit="episode", disable=not progress)
     while active.any():
         actions, _ = policy.predict(obs, deterministic=True)
@@ -79,6 +81,7 @@ def evaluate(
                     "success": bool(info["is_success"][i]),
                     "failure": bool(info["failure"][i]),
                 }
+                | extras(i)
             )
             bar.update()
             total[i] = 0.0

@@ -17,13 +17,16 @@ from btbench.tasks.pushbox.env import (
     PushBoxConfig,
     PushBoxEnv,
     observe,
-    sample_layouts,
 )
+from btbench.tasks.pushbox.gates import GATES, GatesBatch, GatesConfig, exit_distance, in_pen
 from btbench.tasks.pushbox.manual import push_manual
 
 ENV_ID = "btbench/PushBox-v0"
+GATES_ENV_ID = "btbench/PushBoxGates-v0"
 if ENV_ID not in gym.registry:
     gym.register(id=ENV_ID, entry_point="btbench.tasks.pushbox.env:PushBoxEnv")
+if GATES_ENV_ID not in gym.registry:
+    gym.register(id=GATES_ENV_ID, entry_point="btbench.tasks.pushbox.gates:PushBoxGatesEnv")
 
 PROBE_LAYOUTS = 100  # paper Figure 10: 100 example states ...
 PROBE_GRID = 25  # ... times 625 agent positions on a 25 x 25 grid, agent at rest
@@ -41,9 +44,26 @@ def push_bt(config: PushBoxConfig = CONFIG) -> BT:
     return BT(Sequence(Fallback(near, Action("move to")), Action("push")))
 
 
+def gates_bt(config: GatesConfig = GATES) -> BT:
+    """Leave Pen while in the pen, then push_bt's Move To / Push."""
+    out = Condition("out of pen", lambda x: ~in_pen(x[:, 0:2] * config.half_size, config))
+    near = Condition("near box", lambda x: near_box(x, config))
+    return BT(
+        Sequence(
+            Fallback(out, Action("leave pen")), Fallback(near, Action("move to")), Action("push")
+        )
+    )
+
+
+def box_distance(obs: np.ndarray, config: PushBoxConfig = CONFIG) -> np.ndarray:
+    """||p_agent - p_box|| - d: how far Move To is from its exit into Push."""
+    span = 2 * config.half_size
+    return np.linalg.norm(obs[:, 6:8] * span, axis=1) - config.push_distance
+
+
 def probe_observations(config: PushBoxConfig = CONFIG, seed: int = 12345) -> np.ndarray:
     """(100 * 625, 8) probe observations: box and goal from 100 layouts, agent at rest on a grid."""
-    layouts = sample_layouts(np.random.default_rng(seed), PROBE_LAYOUTS, config)
+    layouts = config.layouts(np.random.default_rng(seed), PROBE_LAYOUTS)
     edge = config.half_size - config.agent_margin
     xs = np.linspace(-edge, edge, PROBE_GRID)
     grid = np.stack(np.meshgrid(xs, xs, indexing="ij"), axis=-1).reshape(-1, 2)
@@ -81,14 +101,52 @@ def pushbox(config: PushBoxConfig = CONFIG) -> EnvTask:
         probe_observations=lambda: probe_observations(config),
         probe_layouts=PROBE_LAYOUTS,
         paper_table={k: dict(zip(_COLUMNS, v, strict=True)) for k, v in PAPER_TABLE2.items()},
-        given_controllers={
-            "push-manual": EnvGivenController(
-                action="push",
-                act=lambda obs: push_manual(obs, config),
-                description="straight to the point behind the box, then straight at it",
-            )
-        },
+        given_controllers={"push-manual": _push_manual(config)},
+        boundary_distance=lambda region, obs: box_distance(obs, config),
     )
 
 
-__all__ = ["ENV_ID", "PushBoxEnv", "near_box", "probe_observations", "push_bt", "pushbox"]
+def _push_manual(config: PushBoxConfig) -> EnvGivenController:
+    return EnvGivenController(
+        action="push",
+        act=lambda obs: push_manual(obs, config),
+        description="straight to the point behind the box, then straight at it",
+    )
+
+
+def pushbox_gates(config: GatesConfig = GATES) -> EnvTask:
+    def boundary_distance(region: int, obs: np.ndarray) -> np.ndarray:
+        if region == 0:
+            return exit_distance(obs[:, 0:2] * config.half_size, config)
+        return box_distance(obs, config)
+
+    return EnvTask(
+        name="pushbox-gates",
+        description="push-box from a pen with two exits: Leave Pen -> Move To -> Push",
+        env_id=GATES_ENV_ID,
+        make_batch=lambda n: GatesBatch(n, config),
+        bt=gates_bt(config),
+        region_order=("leave pen", "move to", "push"),
+        region_rewards={
+            "leave pen": lambda info: np.full(len(info["progress"]), STEP_COST),
+            "move to": lambda info: np.full(len(info["progress"]), STEP_COST),
+            "push": lambda info: STEP_COST + info["progress"],
+        },
+        probe_observations=lambda: probe_observations(config),
+        probe_layouts=PROBE_LAYOUTS,
+        given_controllers={"push-manual": _push_manual(config)},
+        boundary_distance=boundary_distance,
+    )
+
+
+__all__ = [
+    "ENV_ID",
+    "GATES_ENV_ID",
+    "PushBoxEnv",
+    "gates_bt",
+    "near_box",
+    "probe_observations",
+    "push_bt",
+    "pushbox",
+    "pushbox_gates",
+]

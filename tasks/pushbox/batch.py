@@ -19,10 +19,8 @@ from btbench.tasks.pushbox.env import (
     CONFIG,
     PushBoxConfig,
     distance_to_goal,
-    mjcf,
     observe,
     outcome,
-    sample_layouts,
 )
 
 SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -34,7 +32,7 @@ class PushBoxBatch:
     def __init__(self, n: int, config: PushBoxConfig = CONFIG) -> None:
         self.n = n
         self.config = config
-        self.model = mujoco.MjModel.from_xml_string(mjcf(config))
+        self.model = mujoco.MjModel.from_xml_string(config.xml())
         self._data = mujoco.MjData(self.model)
         self._rollout = rollout.Rollout(nthread=0)
         self.frame_skip = config.frame_skip
@@ -69,7 +67,7 @@ class PushBoxBatch:
         for k, i in enumerate(slots):
             if seeds is not None and seeds[k] is not None:
                 self._rngs[i] = seeding.np_random(seeds[k])[0]
-            layout = sample_layouts(self._rngs[i], 1, self.config)
+            layout = self.config.layouts(self._rngs[i], 1)
             self.state[i] = self._blank
             self.state[i, self._qpos][AGENT] = layout["agent"][0]
             self.state[i, self._qpos][BOX] = layout["box"][0]

@@ -48,11 +48,19 @@ class PushBoxConfig:
     def push_distance(self) -> float:
         return 2.5 * self.box_side
 
+    def xml(self) -> str:
+        """The MJCF scene of this configuration."""
+        return mjcf(self)
+
+    def layouts(self, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+        """Random starts of this configuration (the batch and the env both draw through it)."""
+        return sample_layouts(rng, n, self)
+
 
 CONFIG = PushBoxConfig()
 
 
-def mjcf(config: PushBoxConfig) -> str:
+def mjcf(config: PushBoxConfig, walls: str = "") -> str:
     c = config
     h = c.box_side / 2
     return f"""
@@ -66,7 +74,7 @@ def mjcf(config: PushBoxConfig) -> str:
     <geom name="floor" type="plane" size="{c.half_size} {c.half_size} 0.05"
           rgba="0.85 0.85 0.85 1" contype="0" conaffinity="0"/>
     <geom name="goal" type="box" size="1 1 0.002" pos="0 0 0.002" rgba="0.2 0.4 1 0.6"
-          contype="0" conaffinity="0"/>
+          contype="0" conaffinity="0"/>{walls}
     <body name="agent" pos="0 0 {c.agent_radius}">
       <joint name="agent_x" type="slide" axis="1 0 0" damping="{c.agent_damping}"/>
       <joint name="agent_y" type="slide" axis="0 1 0" damping="{c.agent_damping}"/>
@@ -194,7 +202,7 @@ class PushBoxEnv(gym.Env):
 
     def __init__(self, config: PushBoxConfig = CONFIG, render_mode: str | None = None) -> None:
         self.config = config
-        self.model = mujoco.MjModel.from_xml_string(mjcf(config))
+        self.model = mujoco.MjModel.from_xml_string(config.xml())
         self.data = mujoco.MjData(self.model)
         self.frame_skip = config.frame_skip
         self.render_mode = render_mode
@@ -205,7 +213,7 @@ class PushBoxEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        layout = sample_layouts(self.np_random, 1, self.config)
+        layout = self.config.layouts(self.np_random, 1)
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[AGENT] = layout["agent"][0]
         self.data.qpos[BOX] = layout["box"][0]

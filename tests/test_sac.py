@@ -1,0 +1,110 @@
+"""The SAC learner: its soft value estimate, its replay writes, and the algorithm switch."""
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import pytest
+import torch as th
+
+from btbench import registry
+from btbench.cli import main
+from btbench.errors import SpecError
+from btbench.sb3.learners import Replay
+from btbench.sb3.sac import SACController, _extend
+from btbench.sb3.train import Budget, train
+from btbench.storage import complete_runs, read_manifest
+
+GAMMA, ALPHA, STEP = 0.9, 0.2, 0.25
+SPACE = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+
+
+def dynamics(x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A 1-D walk: x' = clip(x + STEP a), reward -|x|; no terminal states."""
+    return np.clip(x + STEP * a, -1.0, 1.0), -np.abs(x[:, 0])
+
+
+def monte_carlo(controller: SACController, starts: np.ndarray, rollouts: int):
+    """Means of sum_t gamma^t (r_t - alpha log pi(a_t | s_t)) (soft) and of sum_t gamma^t r_t
+    over rollouts of the policy."""
+    x = np.repeat(starts, rollouts, axis=0).astype(np.float32)
+    soft, plain, discount = np.zeros(len(x)), np.zeros(len(x)), 1.0
+    for _ in range(110):  # gamma^110 < 1e-5
+        with th.no_grad():
+            scaled, log_prob = controller.policy.actor.action_log_prob(th.as_tensor(x))
+        x_next, reward = dynamics(x, scaled.numpy())
+        soft += discount * (reward - ALPHA * log_prob.numpy())
+        plain += discount * reward
+        x, discount = x_next.astype(np.float32), discount * GAMMA
+    return [total.reshape(len(starts), rollouts).mean(axis=1) for total in (soft, plain)]
+
+
+def test_soft_value_matches_monte_carlo_returns_of_a_fixed_policy():
+    th.manual_seed(0)
+    sac = {
+        "gamma": GAMMA,
+        "ent_coef": ALPHA,
+        "value_samples": 64,
+        "learning_rate": 1e-3,
+        "tau": 0.05,  # policy evaluation converges in a few thousand steps
+        "policy_kwargs": {"net_arch": [64, 64]},
+    }
+    controller = SACController(SPACE, SPACE, sac, seed=0)
+    controller.policy.actor.requires_grad_(False)  # a fixed policy: only the critic learns
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (20_000, 1)).astype(np.float32)
+    a = rng.uniform(-1, 1, (20_000, 1)).astype(np.float32)
+    x_next, reward = dynamics(x, a)
+    _extend(controller.buffer, Replay(x, a, reward, x_next, np.zeros(len(x), np.float32)))
+    for rate in (1e-3, 1e-4):  # then a smaller step: twin-critic minimum biases noise low
+        controller.model.lr_schedule = lambda _, rate=rate: rate
+        controller.model.train(gradient_steps=1_500, batch_size=1024)
+    starts = np.array([[-0.9], [-0.4], [0.0], [0.5], [1.0]], dtype=np.float32)
+    estimate = controller.value(starts)
+    soft, plain = monte_carlo(controller, starts, rollouts=2_000)
+    print("soft value", estimate, "Monte Carlo soft", soft, "plain", plain)
+    # Within 10% of the largest return: the minimum over SAC's twin critics biases the critic
+    # low (measured: 0.1-0.5 below at the ends, 0.0-0.15 inside), so a tighter bound fails.
+    assert np.abs(estimate - soft).max() < 0.1 * np.abs(soft).max()
+    # ... and the entropy term is in it: nearer the soft returns than the plain ones everywhere.
+    assert np.all(np.abs(estimate - soft) < np.abs(estimate - plain))
+
+
+def test_replay_writes_wrap_around_like_add():
+    controller = SACController(SPACE, SPACE, {"buffer_size": 5}, seed=0)
+    for start in (0, 3):
+        obs = np.arange(start, start + 3, dtype=np.float32).reshape(-1, 1)
+        _extend(controller.buffer, Replay(obs, obs, obs[:, 0], obs + 0.5, np.zeros(3)))
+    buffer = controller.buffer
+    assert buffer.full and buffer.pos == 1
+    assert buffer.observations[:, 0, 0].tolist() == [5, 1, 2, 3, 4]
+    assert buffer.next_observations[:, 0, 0].tolist() == [5.5, 1.5, 2.5, 3.5, 4.5]
+
+
+def test_cooperative_critic_needs_sac():
+    task = registry.task("pushbox")
+    ccp = registry.method_class("cooperative-critic")({"eta": 0.5})
+    with pytest.raises(SpecError, match="needs algorithm 'sac'"):
+        train(task, ccp, (), Budget(steps=64, n_envs=2, n_steps=8), seed=0, progress=False)
+
+
+def test_smoke_tiers_of_the_sac_suites_end_to_end(tmp_path):
+    sac = tmp_path / "sac"
+    assert main(["run", "pushbox-sac", "--tier", "smoke", "--out", str(sac), "--workers", "2"]) == 0
+    runs = {read_manifest(r)["config"]["configuration"]: r for r in complete_runs(sac)}
+    assert len(runs) == 8
+    # eta = 1 is local: the same seeds give the same controllers and the same episodes.
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(runs["CCP (SAC) eta=1.0"] / "episodes.parquet"),
+        pd.read_parquet(runs["Local (SAC)"] / "episodes.parquet"),
+    )
+    assert not pd.read_parquet(runs["CCP (SAC) eta=0.0"] / "episodes.parquet").equals(
+        pd.read_parquet(runs["Local (SAC)"] / "episodes.parquet")
+    )
+    gates = tmp_path / "gates"
+    assert main(["run", "pushbox-gates", "--tier", "smoke", "--out", str(gates)]) == 0
+    assert main(["report", str(sac), str(gates), "--out", str(tmp_path / "report")]) == 0
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert "## pushbox-gates" in report and "better exit % [95% CI]" in report
+    assert "- SAC: eta=0: success" in report
+    for figure in ("pushbox_eta.png", "pushbox-gates_eta.png", "pushbox-gates_training.png"):
+        assert (tmp_path / "report" / "figures" / figure).exists()
