@@ -37,6 +37,9 @@ SAC_DEFAULTS: dict[str, Any] = {
     "tau": 0.005,
     "gamma": 0.99,
     "ent_coef": "auto",
+    # PPO's default MLP size: SB3's SAC default (256, 256) ran 39 gradient steps/s on one core
+    # here against 106 for (64, 64) (batch 256), and SAC's cost is its gradient steps.
+    "policy_kwargs": {"net_arch": [64, 64]},
 }
 _CHUNK_ROWS = 4096
 # Ours, not SAC's constructor arguments.
