@@ -49,6 +49,16 @@ def test_blend_sends_no_gradient_into_the_frozen_next_critic(obs):
     }
 
 
+def test_the_next_region_still_trains_its_own_critic():
+    own, other = sac(0), sac(1)
+    make_cooperative(own, other.policy.critic, eta=0.5)
+    assert all(p.requires_grad for p in other.policy.critic.parameters())
+    before = {k: v.clone() for k, v in other.policy.critic.state_dict().items()}
+    other.learn(100)
+    after = other.policy.critic.state_dict()
+    assert any(not th.equal(before[k], after[k]) for k in before)
+
+
 def test_training_steps_leave_the_next_critic_unchanged():
     own, other = sac(0), sac(1)
     make_cooperative(own, other.policy.critic, eta=0.25)
