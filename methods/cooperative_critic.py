@@ -3,7 +3,9 @@
 Each region's actor maximises eta * Q_own + (1 - eta) * Q_next, the next region's critic frozen
 (the convention of the paper's related-work text: eta = 1 gives separate policies, eta = 0 only
 the next critic). The own critic is trained on the region's own reward, which at a forward
-crossing is the task's local completion reward, as for `local`.
+crossing is the task's local completion reward, as for `local`. On a learning backend it needs
+Q critics (algorithm "sac"); before a given controller (which has no Q critic) the region is
+plain local. `blend_within` restricts the blend to a band before the region's exit.
 
 What Q_next means where the next agent never acts is the crux of the method; the tabular
 backend defines it as the next agent's critic extended by Bellman backups of the next agent's

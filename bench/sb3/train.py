@@ -191,12 +191,12 @@ def _cooperate(task: EnvTask, method: Method, controllers: dict, eta: float) -> 
         raise SpecError(f"task {task.name!r} defines no boundary distance for blend_within")
     for region in range(task.n_regions - 1):
         own, nxt = controllers[region], controllers[region + 1]
-        if own.given:
+        if own.given or nxt.given:  # a given controller has no Q critic: that boundary is local
             continue
-        if nxt.given or nxt.on_policy:
+        if nxt.on_policy:
             raise SpecError(
                 f"{method.name}: region {task.region_order[region + 1]!r} has no Q critic "
-                "to blend (a given controller or an on-policy learner)"
+                "to blend (an on-policy learner)"
             )
         where = None
         if np.isfinite(within):
