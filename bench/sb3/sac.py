@@ -36,7 +36,11 @@ SAC_DEFAULTS: dict[str, Any] = {
     "batch_size": 256,
     "tau": 0.005,
     "gamma": 0.99,
-    "ent_coef": "auto",
+    # Auto-tuned from 0.01, not SB3's 1.0: the entropy bonus is paid per step and forfeited when
+    # a region's episode ends, so with alpha near 1 it outweighs the +1 of completion (about
+    # 2 alpha / (1 - gamma) of bonus left) and SAC learns to stay in every region: no agent left
+    # the pen of pushbox-gates in 50k steps at "auto", 98% did at "auto_0.01" (calibration log).
+    "ent_coef": "auto_0.01",
     # PPO's default MLP size: SB3's SAC default (256, 256) ran 39 gradient steps/s on one core
     # here against 106 for (64, 64) (batch 256), and SAC's cost is its gradient steps.
     "policy_kwargs": {"net_arch": [64, 64]},
