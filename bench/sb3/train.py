@@ -28,6 +28,7 @@ from btbench.sb3.evaluate import ComposedPolicy
 from btbench.sb3.learners import GivenController, PPOController
 from btbench.sb3.sac import SACController
 from btbench.sb3.stream import SharedStream
+from btbench.suite import ALGORITHMS
 from btbench.task import EnvTask
 
 LEARN, HELPER, FROZEN = "learn", "helper", "frozen"
@@ -99,8 +100,8 @@ def train(
     progress: bool = True,
     algorithm: str = "ppo",
 ) -> Trained:
-    if algorithm not in ("ppo", "sac"):
-        raise SpecError(f"unknown algorithm {algorithm!r}; one of ['ppo', 'sac']")
+    if algorithm not in ALGORITHMS:
+        raise SpecError(f"unknown algorithm {algorithm!r}; one of {list(ALGORITHMS)}")
     eta = method.cooperative_weight()
     if eta is not None and algorithm != "sac":
         raise SpecError(f"{method.name} blends Q critics: it needs algorithm 'sac'")
@@ -121,7 +122,7 @@ def train(
         return PPOController(*spaces, ppo, controller_seed)
 
     regions = _single_region if method.monolithic else task.region_of
-    final: dict[int, PPOController] = {}
+    final: dict[int, Controller] = {}
     probes_obs = task.probe_observations()
     total = sum(s.steps for s in stages)
     every = max(total // max(budget.checkpoints, 1), 1)
