@@ -46,7 +46,7 @@ def collect(root: Path) -> pd.DataFrame:
         metrics = pd.read_parquet(metrics_path).iloc[0].to_dict()
         row = {k: config[k] for k in KEYS} | metrics
         row["given"] = ",".join(config.get("given", []))
-        row["algorithm"] = config.get("algorithm", "ppo")  # manifests before issue 4: PPO
+        row["algorithm"] = config.get("algorithm") or "ppo"  # older manifests have none: PPO
         row["params"] = json.dumps(config.get("params", {}), sort_keys=True)
         row["seconds"] = manifest.get("timings", {}).get("seconds")
         row["folder"] = str(run_dir)

@@ -42,7 +42,8 @@ def _sb3(task: Any, method: Any, cell: Cell, folder: Path) -> dict[str, Any]:
 
     torch.set_num_threads(1)  # one core per run; runs go in parallel instead
     config = cell.configuration
-    return run(task, method, config.given, cell.budget, cell.seed, folder, config.algorithm)
+    algorithm = config.algorithm or "ppo"
+    return run(task, method, config.given, cell.budget, cell.seed, folder, algorithm)
 
 
 # Imported lazily: a tabular suite never loads torch.

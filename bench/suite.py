@@ -27,7 +27,7 @@ class Configuration:
     method: str
     params: dict[str, Any] = field(default_factory=dict)
     given: tuple[str, ...] = ()
-    algorithm: str = "ppo"
+    algorithm: str | None = None  # learned tasks: "ppo" (default) or "sac"; exact tasks: None
 
 
 @dataclass(frozen=True)
@@ -159,6 +159,10 @@ def parse(data: dict[str, Any], source: str = "<suite>") -> Suite:
     )
 
 
+def _on(task: str, learned: list[str], algorithm: str) -> str | None:
+    return algorithm if task in learned else None
+
+
 def _typed(data: dict[str, Any], key: str, kind: type, fail: Any) -> Any:
     if key not in data:
         raise fail(f"missing key {key!r}")
@@ -213,7 +217,7 @@ def _expand(raw: Any, tasks: list[str], fail: Any) -> list[tuple[str, Configurat
         except BtbenchError as exc:
             raise fail(f"configuration {label!r}: {exc}") from None
         out.extend(
-            (task, Configuration(label, method_name, merged, given, algorithm))
+            (task, Configuration(label, method_name, merged, given, _on(task, learned, algorithm)))
             for task in config_tasks
         )
     return out

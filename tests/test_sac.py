@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 import torch as th
 
-from btbench import registry
+from btbench import registry, suite
 from btbench.cli import main
 from btbench.errors import SpecError
 from btbench.sb3.learners import Replay
@@ -108,3 +108,29 @@ def test_smoke_tiers_of_the_sac_suites_end_to_end(tmp_path):
     assert "- SAC: eta=0: success" in report
     for figure in ("pushbox_eta.png", "pushbox-gates_eta.png", "pushbox-gates_training.png"):
         assert (tmp_path / "report" / "figures" / figure).exists()
+
+
+@pytest.mark.parametrize(
+    ("config", "message"),
+    [
+        ({"method": "local", "algorithm": "td3"}, "unknown algorithm 'td3'"),
+        ({"method": "cooperative-critic"}, "needs algorithm = 'sac'"),
+        ({"method": "local", "algorithm": "sac", "tasks": ["gridrooms-chain3"]}, "solved exactly"),
+    ],
+)
+def test_suites_name_a_bad_algorithm(config, message):
+    data = {"name": "x", "tasks": ["pushbox", "gridrooms-chain3"], "configuration": [config]}
+    if "tasks" not in config:
+        config["tasks"] = ["pushbox"]
+    with pytest.raises(SpecError, match=message):
+        suite.parse(data)
+
+
+def test_cooperative_critic_runs_exactly_on_tabular_tasks_without_an_algorithm():
+    data = {
+        "name": "x",
+        "tasks": ["gridrooms-chain3"],
+        "configuration": [{"method": "cooperative-critic"}],
+    }
+    (config,) = suite.parse(data).cells_by_task["gridrooms-chain3"]
+    assert config.algorithm is None and config.method == "cooperative-critic"
