@@ -159,10 +159,6 @@ def parse(data: dict[str, Any], source: str = "<suite>") -> Suite:
     )
 
 
-def _on(task: str, learned: list[str], algorithm: str) -> str | None:
-    return algorithm if task in learned else None
-
-
 def _typed(data: dict[str, Any], key: str, kind: type, fail: Any) -> Any:
     if key not in data:
         raise fail(f"missing key {key!r}")
@@ -216,8 +212,7 @@ def _expand(raw: Any, tasks: list[str], fail: Any) -> list[tuple[str, Configurat
                 registry.task(task).given(given)
         except BtbenchError as exc:
             raise fail(f"configuration {label!r}: {exc}") from None
-        out.extend(
-            (task, Configuration(label, method_name, merged, given, _on(task, learned, algorithm)))
-            for task in config_tasks
-        )
+        for task in config_tasks:
+            on = algorithm if task in learned else None  # exact tasks have no algorithm
+            out.append((task, Configuration(label, method_name, merged, given, on)))
     return out

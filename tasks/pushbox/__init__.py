@@ -34,8 +34,7 @@ PROBE_GRID = 25  # ... times 625 agent positions on a 25 x 25 grid, agent at res
 
 def near_box(obs: np.ndarray, config: PushBoxConfig = CONFIG) -> np.ndarray:
     """||p_agent - p_box|| < d, d = 2.5 x box side: the Push region (Omega_beta)."""
-    span = 2 * config.half_size
-    return np.linalg.norm(obs[:, 6:8] * span, axis=1) < config.push_distance
+    return box_distance(obs, config) < 0.0
 
 
 def push_bt(config: PushBoxConfig = CONFIG) -> BT:
@@ -53,6 +52,16 @@ def gates_bt(config: GatesConfig = GATES) -> BT:
             Fallback(out, Action("leave pen")), Fallback(near, Action("move to")), Action("push")
         )
     )
+
+
+def _step_cost(info: dict[str, np.ndarray]) -> np.ndarray:
+    """Table I's per-step reward of Leave Pen and Move To."""
+    return np.full(len(info["progress"]), STEP_COST)
+
+
+def _push_reward(info: dict[str, np.ndarray]) -> np.ndarray:
+    """Table I's per-step reward of Push: the step cost plus Delta_dist."""
+    return STEP_COST + info["progress"]
 
 
 def box_distance(obs: np.ndarray, config: PushBoxConfig = CONFIG) -> np.ndarray:
@@ -94,10 +103,7 @@ def pushbox(config: PushBoxConfig = CONFIG) -> EnvTask:
         make_batch=lambda n: PushBoxBatch(n, config),
         bt=push_bt(config),
         region_order=("move to", "push"),
-        region_rewards={
-            "move to": lambda info: np.full(len(info["progress"]), STEP_COST),
-            "push": lambda info: STEP_COST + info["progress"],
-        },
+        region_rewards={"move to": _step_cost, "push": _push_reward},
         probe_observations=lambda: probe_observations(config),
         probe_layouts=PROBE_LAYOUTS,
         paper_table={k: dict(zip(_COLUMNS, v, strict=True)) for k, v in PAPER_TABLE2.items()},
@@ -127,11 +133,7 @@ def pushbox_gates(config: GatesConfig = GATES) -> EnvTask:
         make_batch=lambda n: GatesBatch(n, config),
         bt=gates_bt(config),
         region_order=("leave pen", "move to", "push"),
-        region_rewards={
-            "leave pen": lambda info: np.full(len(info["progress"]), STEP_COST),
-            "move to": lambda info: np.full(len(info["progress"]), STEP_COST),
-            "push": lambda info: STEP_COST + info["progress"],
-        },
+        region_rewards={"leave pen": _step_cost, "move to": _step_cost, "push": _push_reward},
         probe_observations=lambda: probe_observations(config),
         probe_layouts=PROBE_LAYOUTS,
         given_controllers={"push-manual": _push_manual(config)},
