@@ -27,6 +27,9 @@ def _list(args: argparse.Namespace) -> int:
         given = ", ".join(sorted(task.given_controllers))
         extra = f" [given controllers: {given}]" if given else ""
         print(f"  {name:<20} {task.description}{extra}")
+    for name in registry.family_names():
+        variants = registry.family(name).variants
+        print(f"  {name + ':<variant>':<20} task family of {len(variants)}: {', '.join(variants)}")
     print("suites:")
     for name, path in sorted(suite.builtin_suites().items()):
         print(f"  {name:<20} {suite.load(str(path)).description}")

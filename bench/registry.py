@@ -11,6 +11,7 @@ from btbench.method import Method
 
 METHODS_GROUP = "btbench.methods"
 TASKS_GROUP = "btbench.tasks"
+FAMILIES_GROUP = "btbench.task_families"  # name -> factory(variant); tasks "family:variant"
 
 
 @cache
@@ -23,7 +24,17 @@ def method_names() -> list[str]:
 
 
 def task_names() -> list[str]:
+    """Registered single tasks (a family's tasks are named `family:variant`, see `task`)."""
     return sorted(_group(TASKS_GROUP))
+
+
+def family_names() -> list[str]:
+    return sorted(_group(FAMILIES_GROUP))
+
+
+def family(name: str) -> Any:
+    """A task family's factory: `factory(variant)` gives a task, `factory.variants` lists them."""
+    return _load(FAMILIES_GROUP, "task family", name)
 
 
 def _load(group: str, kind: str, name: str) -> Any:
@@ -45,5 +56,16 @@ def method_class(name: str) -> type[Method]:
 
 @cache
 def task(name: str) -> Any:
-    """The task registered as `name` (factories are called once per process)."""
+    """The task registered as `name`, or variant `v` of family `f` for `f:v` (factories are
+    called once per process)."""
+    family_name, sep, variant = name.partition(":")
+    if sep and name not in _group(TASKS_GROUP):
+        if family_name not in _group(FAMILIES_GROUP):
+            known = ", ".join(family_names()) or "none"
+            raise PluginError(f"unknown task family {family_name!r} in {name!r}; known: {known}")
+        return family(family_name)(variant)
+    if name not in _group(TASKS_GROUP):
+        families = [f"{f}:<variant>" for f in family_names()]
+        known = ", ".join(task_names() + families)
+        raise PluginError(f"unknown task {name!r}; known tasks: {known}")
     return _load(TASKS_GROUP, "task", name)()

@@ -132,7 +132,7 @@ def _env_section(task: str, rows: pd.DataFrame, figures: Path) -> tuple[list[str
     ]
     loaded = registry.task(task)
     lines, drawn = report_env.section(task, runs, loaded.probe_layouts, figures, loaded.paper_table)
-    picture, why = report_env.scene(task, loaded.env_id, figures / f"{slug(task)}_scene.png")
+    picture, why = report_env.scene(task, figures / f"{slug(task)}_scene.png")
     if picture is None:
         print(why)
         lines.append(f"({why})")

@@ -96,8 +96,8 @@ def section(
     final_vf = vf.sort_values("step").groupby(["configuration", "seed"]).last().reset_index()
     exits = "better_exit" in runs[0].table("episodes")
     lines = [
-        "| configuration | accumulated reward | success duration | failure duration | "
-        "success rate % [95% CI] | IQM success % | VF distance to single [95% CI] | "
+        "| configuration | success rate % [95% CI] | IQM success % | accumulated reward | "
+        "success duration | failure duration | VF distance to single [95% CI] | "
         + ("better exit % [95% CI] | " if exits else "")
         + "seeds |",
         "|---|---|---|---|---|---|---|---|" + ("---|" if exits else ""),
@@ -114,18 +114,18 @@ def section(
         else:
             vf_text = "n/a"
         lines.append(
-            f"| {config} | {_pm(episodes['accumulated_reward'])} "
+            f"| {config} | {per_seed.mean():.2f} [{lo:.2f}, {hi:.2f}] | {iqm(per_seed):.2f} "
+            f"| {_pm(episodes['accumulated_reward'])} "
             f"| {_pm(episodes[episodes['success']]['length'])} "
-            f"| {_pm(episodes[episodes['failure']]['length'])} "
-            f"| {per_seed.mean():.2f} [{lo:.2f}, {hi:.2f}] | {iqm(per_seed):.2f} | {vf_text} "
+            f"| {_pm(episodes[episodes['failure']]['length'])} | {vf_text} "
             + (f"| {_ci_text(exit_rates(chosen))} " if exits else "")
             + f"| {len(chosen)} |"
         )
         published = next((v for k, v in (paper or {}).items() if config.startswith(k)), None)
         if published:
             lines.append(
-                f"| (paper) | {published['accumulated_reward']} | {published['success_duration']} "
-                f"| {published['failure_duration']} | {published['success_rate']} | | | |"
+                f"| (paper) | {published['success_rate']} | | {published['accumulated_reward']} "
+                f"| {published['success_duration']} | {published['failure_duration']} | | |"
             )
     lines += [
         "",
@@ -322,14 +322,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import btbench.tasks
 from btbench import registry
-registry.task(sys.argv[1])
-env = gym.make(sys.argv[2], render_mode="rgb_array")
+task = registry.task(sys.argv[1])
+env = gym.make(task.env_id, render_mode="rgb_array", **task.env_kwargs)
 env.reset(seed=0)
-plt.imsave(sys.argv[3], env.render())
+plt.imsave(sys.argv[2], env.render())
 """
 
 
-def scene(task: str, env_id: str, path: Path) -> tuple[Path | None, str]:
+def scene(task: str, path: Path) -> tuple[Path | None, str]:
     """Figure 6: a picture of the scene, where offscreen rendering works; else why not.
 
     Rendered in a child process: MuJoCo picks its GL backend at import, and a failed GL start
@@ -337,7 +337,7 @@ def scene(task: str, env_id: str, path: Path) -> tuple[Path | None, str]:
     path.parent.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     result = subprocess.run(
-        [sys.executable, "-c", SCENE_SCRIPT, task, env_id, str(path)],
+        [sys.executable, "-c", SCENE_SCRIPT, task, str(path)],
         capture_output=True,
         text=True,
         env=env,

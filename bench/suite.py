@@ -136,10 +136,11 @@ def parse(data: dict[str, Any], source: str = "<suite>") -> Suite:
         tier_seeds = budget.get("seeds", [0])
         if not tier_seeds or not all(isinstance(s, int) for s in tier_seeds):
             raise fail(f"tiers.{tier}.seeds must be a non-empty list of integers")
-    known_tasks = registry.task_names()
     for task in tasks:
-        if task not in known_tasks:
-            raise fail(f"unknown task {task!r}; known tasks: {', '.join(known_tasks)}")
+        try:
+            registry.task(task)
+        except BtbenchError as exc:
+            raise fail(str(exc)) from None
     raw_configs = data.get("configuration")
     if not isinstance(raw_configs, list) or not raw_configs:
         raise fail("needs at least one [[configuration]] table")

@@ -117,7 +117,8 @@ class EnvTask:
     btbench.sb3.vec_env.BatchVecEnv); its step info carries what `region_rewards` need. The BT
     reads observations. `region_rewards[action](info)` is the per-step reward while that action
     runs, before completion and failure rewards (the paper's Table I); the global reward for
-    "accumulated reward" is the core's own reward.
+    "accumulated reward" is the core's own reward, which the single policy also trains on
+    unless `training_reward(info)` gives it another one.
     """
 
     name: str
@@ -139,6 +140,11 @@ class EnvTask:
     # (region, obs) -> distance of each state to that region's exit boundary (for a
     # cooperative objective that blends only near the boundary); None if the task has none.
     boundary_distance: Callable[[int, np.ndarray], np.ndarray] | None = None
+    # The single policy's per-step reward (with its success and failure terms); None: the
+    # core's own reward.
+    training_reward: Callable[[dict[str, np.ndarray]], np.ndarray] | None = None
+    eval_slots: int = 500  # episodes the evaluator runs at once
+    env_kwargs: dict[str, Any] = field(default_factory=dict)  # gym.make(env_id, **env_kwargs)
     backend: str = "sb3"
 
     def __post_init__(self) -> None:

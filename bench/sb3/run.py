@@ -55,7 +55,9 @@ def run(
     budget = Budget.from_dict(budget_raw)
     trained = train(task, method, given, budget, seed, algorithm=algorithm)
     policy = ComposedPolicy(trained.controllers, trained.regions)
-    episodes = evaluate(task.make_batch, policy, budget.eval_episodes, EVAL_SEED)
+    episodes = evaluate(
+        task.make_batch, policy, budget.eval_episodes, EVAL_SEED, slots=task.eval_slots
+    )
     models = folder / "models"
     models.mkdir(exist_ok=True)
     for region, controller in trained.controllers.items():

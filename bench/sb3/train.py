@@ -217,6 +217,8 @@ def _rewards(task: EnvTask, monolithic: bool):
     names = task.region_order
 
     def rewards(region: int, info: dict, task_reward: np.ndarray) -> np.ndarray:
+        if monolithic and task.training_reward is not None:
+            return np.asarray(task.training_reward(info), dtype=np.float64).copy()
         if monolithic:
             return task_reward.astype(np.float64)
         reward = np.asarray(task.region_rewards[names[region]](info), dtype=np.float64).copy()

@@ -1,0 +1,92 @@
+"""Meta-World throughput (opt-in): python -m pytest tests/benchmarks/test_bench_metaworld.py
+-m benchmark --benchmark-enable -s. Prints, in one run, raw metaworld env steps/s against the
+adapter's (MetaWorldEnv, and MetaWorldBatch as the training stream uses it) on the same actions
+and episode lengths, and the training throughput at the `metaworld` suite's nightly settings."""
+
+import time
+
+import numpy as np
+import pytest
+
+from btbench import registry, suite
+from btbench.sb3.train import Budget, train
+from btbench.tasks.metaworld.env import CONFIG, MetaWorldBatch, MetaWorldEnv, _make_raw
+
+pytestmark = pytest.mark.benchmark
+
+ENV = "push-v3"
+STEPS = 4_000
+BATCH = 8
+
+
+def _actions(n: int) -> np.ndarray:
+    return np.random.default_rng(0).uniform(-1, 1, (n, 4)).astype(np.float32)
+
+
+def _raw_rate(actions: np.ndarray) -> float:
+    env = _make_raw(ENV)
+    env.reset()
+    t0 = time.perf_counter()
+    for k, action in enumerate(actions):
+        env.step(action)
+        if (k + 1) % CONFIG.time_limit == 0:
+            env.reset()
+    return len(actions) / (time.perf_counter() - t0)
+
+
+def _env_rate(actions: np.ndarray) -> float:
+    env = MetaWorldEnv(ENV)
+    env.reset(seed=0)
+    t0 = time.perf_counter()
+    for action in actions:
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset()
+    return len(actions) / (time.perf_counter() - t0)
+
+
+def _batch_rate(actions: np.ndarray) -> float:
+    batch = MetaWorldBatch(BATCH, ENV)
+    batch.reset(np.arange(BATCH), list(range(BATCH)))
+    chunks = actions.reshape(-1, BATCH, 4)
+    t0 = time.perf_counter()
+    for chunk in chunks:
+        _, _, terminated, truncated, _ = batch.step(chunk)
+        done = np.flatnonzero(terminated | truncated)
+        if done.size:
+            batch.reset(done)
+    return len(actions) / (time.perf_counter() - t0)
+
+
+def test_adapter_overhead_against_raw_metaworld(benchmark):
+    actions = _actions(STEPS)
+    rates = {
+        "raw metaworld env": _raw_rate(actions),
+        "MetaWorldEnv": _env_rate(actions),
+        f"MetaWorldBatch x{BATCH}": _batch_rate(actions),
+    }
+    raw = rates["raw metaworld env"]
+    for name, rate in rates.items():
+        print(f"{name:>22}: {rate:7.0f} env steps/s ({100 * (1 - rate / raw):+5.1f}% overhead)")
+    benchmark.extra_info.update(rates)
+    benchmark.pedantic(lambda: None, rounds=1, iterations=1)
+    assert all(rate > 0 for rate in rates.values())
+
+
+@pytest.mark.parametrize("method", ["local", "single"])
+def test_training_throughput_at_the_nightly_settings(benchmark, method):
+    """Env steps/s of training on metaworld-push with the nightly tier's learner settings (a
+    short run: 12,288 steps, gradient steps from the 1,000th region transition)."""
+    nightly = dict(suite.load("metaworld").tiers["nightly"])
+    nightly.pop("seeds", None)
+    nightly["sac"] = nightly["sac"] | {"learning_starts": 1_000}
+    task = registry.task("metaworld-push")
+    steps = 12_288
+    budget = Budget.from_dict(nightly | {"steps": steps // task.n_regions, "checkpoints": 1})
+    t0 = time.perf_counter()
+    train(task, registry.method_class(method)(), (), budget, 0, progress=False, algorithm="sac")
+    rate = steps / (time.perf_counter() - t0)
+    print(f"{method} (SAC, nightly settings): {rate:.0f} env steps/s of training")
+    benchmark.extra_info["env_steps_per_second"] = rate
+    benchmark.pedantic(lambda: None, rounds=1, iterations=1)
+    assert rate > 0
