@@ -15,7 +15,13 @@ from btbench.sb3.evaluate import ComposedPolicy, evaluate
 from btbench.sb3.learners import GivenController
 from btbench.storage import complete_runs, read_manifest
 from btbench.tasks.metaworld import ENV_ID, held
-from btbench.tasks.metaworld.env import ENV_NAMES, MetaWorldBatch, MetaWorldEnv, _make_raw
+from btbench.tasks.metaworld.env import (
+    ENV_NAMES,
+    MetaWorldBatch,
+    MetaWorldEnv,
+    _make_raw,
+    tcp_to_object,
+)
 from btbench.tasks.metaworld.scripted import DegradedExpert, Expert
 from btbench.tasks.metaworld.thresholds import THRESHOLDS, calibrate
 
@@ -141,16 +147,20 @@ def test_env_checkers_pass_with_no_goal_env_false_positive():
     sb3_check_env(MetaWorldEnv("push-v3"), warn=False)
 
 
-def test_episodes_end_on_success_with_the_reward_potential_as_progress():
+def test_episodes_end_on_success_with_the_progress_terms_of_the_region_rewards():
     env, expert = MetaWorldEnv("push-v3"), Expert("push-v3")
     obs, _ = env.reset(seed=1)
-    progress, terminated, steps = 0.0, False, 0
+    start_distance = tcp_to_object(obs[None])[0]
+    progress, reach, terminated, steps = 0.0, 0.0, False, 0
     while not terminated:
         obs, reward, terminated, truncated, info = env.step(expert(obs[None])[0])
         progress += info["progress"]
+        reach += info["reach_progress"]
         steps += 1
         assert not truncated
     assert info["is_success"] and steps < env.config.time_limit
+    end_distance = tcp_to_object(obs[None])[0]
+    assert reach == pytest.approx((start_distance - end_distance) / start_distance)
     start, _ = env.raw.evaluate_state(env.reset(seed=1)[0], np.zeros(4, dtype=np.float32))
     assert progress == pytest.approx((reward - start) / 10.0)
 

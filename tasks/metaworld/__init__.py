@@ -5,9 +5,10 @@ Regions read positions from the observation (hand 0:3, gripper opening 3, object
 36:39; the tool centre is 0.045 m below the hand), never from info["near_object"] or
 info["grasp_success"], whose meanings differ between tasks. Success is info["success"]; the
 global reward is Meta-World's own ('v2'). Region rewards follow push-box's Table I pattern:
-the step cost plus the progress term (the change of Meta-World's reward / 10) in every region,
-+1 on success; a forward crossing adds the local completion reward (local) or
-gamma * v_next(s') (vf-chained), a backward crossing the failure reward.
+the step cost plus a progress term (Reach: the decrease of the tool-centre-to-object distance
+over its start value; later regions: the change of Meta-World's reward / 10), +1 on success;
+a forward crossing adds the local completion reward (local) or gamma * v_next(s')
+(vf-chained), a backward crossing the failure reward.
 
 Importing this module registers `btbench/MetaWorld-v0` (kwarg `env_name`) with gymnasium.
 """
@@ -47,7 +48,14 @@ PROBE_SEED = 2_000_000
 EVAL_SLOTS = 32  # Meta-World envs are heavy: evaluate this many episodes at a time
 
 
+def _reach_reward(info: dict[str, np.ndarray]) -> np.ndarray:
+    """Reach: the step cost plus the normalised decrease of the distance to the object (as
+    push-box's Delta_dist; Meta-World's own reward barely rewards reaching in push-v3)."""
+    return STEP_COST + info["reach_progress"]
+
+
 def _region_reward(info: dict[str, np.ndarray]) -> np.ndarray:
+    """Every later region: the step cost plus the change of Meta-World's reward / 10."""
     return STEP_COST + info["progress"]
 
 
@@ -119,7 +127,7 @@ def _task(
         make_batch=lambda n: MetaWorldBatch(n, env_name, config),
         bt=bt,
         region_order=regions,
-        region_rewards=dict.fromkeys(regions, _region_reward),
+        region_rewards={r: _reach_reward if r == "reach" else _region_reward for r in regions},
         probe_observations=lambda: probe_observations(env_name, config),
         probe_layouts=PROBE_LAYOUTS,
         training_reward=_single_reward,

@@ -10,7 +10,9 @@ What this adapter changes about metaworld 3.1.1 (LIBRARY-FACTS, Meta-World), and
   Meta-World itself never terminates, but the paper's P0 ends where the BT root stops;
 - reward: Meta-World's own ('v2', dense, 0..10 per step) is the global reward of the task
   ("accumulated reward"); `info["progress"]` is its change divided by 10 (a potential-based
-  progress term, the counterpart of push-box's Delta_dist) for the region rewards.
+  progress term, the counterpart of push-box's Delta_dist) and `info["reach_progress"]` the
+  decrease of the tool-centre-to-object distance divided by its start value, for the region
+  rewards.
 """
 
 from __future__ import annotations
@@ -104,6 +106,7 @@ class MetaWorldEnv(gym.Env):
         # The reward of the start state (with a zero action) starts the progress measure.
         reward, _ = self.raw.evaluate_state(obs, np.zeros(4, dtype=np.float32))
         self._potential = float(reward) / REWARD_SCALE
+        self._reach = self._reach_start = max(float(tcp_to_object(obs[None])[0]), 1e-3)
         return obs.astype(np.float32), {}
 
     def step(self, action: np.ndarray):
@@ -113,13 +116,15 @@ class MetaWorldEnv(gym.Env):
             obs, reward, _, _, raw_info = self.raw.step(action)
         self.steps += 1
         potential = float(reward) / REWARD_SCALE
+        reach = float(tcp_to_object(obs[None])[0])
         success = bool(raw_info["success"])
         info = {
             "progress": potential - self._potential,
+            "reach_progress": (self._reach - reach) / self._reach_start,
             "is_success": success,
             "failure": self.config.failure,
         }
-        self._potential = potential
+        self._potential, self._reach = potential, reach
         truncated = not success and self.steps >= self.config.time_limit
         return obs.astype(np.float32), float(reward), success, truncated, info
 
@@ -161,14 +166,20 @@ class MetaWorldBatch:
         reward = np.zeros(self.n)
         terminated = np.zeros(self.n, dtype=bool)
         truncated = np.zeros(self.n, dtype=bool)
-        progress = np.zeros(self.n)
+        progress, reach = np.zeros(self.n), np.zeros(self.n)
         success = np.zeros(self.n, dtype=bool)
         for i in np.flatnonzero(~self._ended):
             obs, reward[i], terminated[i], truncated[i], info = self.envs[i].step(actions[i])
             self._obs[i] = obs
-            progress[i], success[i] = info["progress"], info["is_success"]
+            progress[i], reach[i] = info["progress"], info["reach_progress"]
+            success[i] = info["is_success"]
         self._ended |= terminated | truncated
-        info = {"progress": progress, "is_success": success, "failure": np.zeros(self.n, bool)}
+        info = {
+            "progress": progress,
+            "reach_progress": reach,
+            "is_success": success,
+            "failure": np.zeros(self.n, bool),
+        }
         return self.observe(), reward, terminated, truncated, info
 
 
