@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+import torch as th
 
 from btbench import registry, suite
 from btbench.sb3.train import Budget, train
@@ -76,16 +77,22 @@ def test_adapter_overhead_against_raw_metaworld(benchmark):
 @pytest.mark.parametrize("method", ["local", "single"])
 def test_training_throughput_at_the_nightly_settings(benchmark, method):
     """Env steps/s of training on metaworld-push with the nightly tier's learner settings (a
-    short run: 12,288 steps, gradient steps from the 1,000th region transition)."""
+    short run: 12,288 steps, gradient steps from the 1,000th region transition; one torch
+    thread, as in a sweep)."""
     nightly = dict(suite.load("metaworld").tiers["nightly"])
     nightly.pop("seeds", None)
     nightly["sac"] = nightly["sac"] | {"learning_starts": 1_000}
     task = registry.task("metaworld-push")
     steps = 12_288
     budget = Budget.from_dict(nightly | {"steps": steps // task.n_regions, "checkpoints": 1})
-    t0 = time.perf_counter()
-    train(task, registry.method_class(method)(), (), budget, 0, progress=False, algorithm="sac")
-    rate = steps / (time.perf_counter() - t0)
+    before = th.get_num_threads()
+    th.set_num_threads(1)  # as the runner sets it for every run
+    try:
+        t0 = time.perf_counter()
+        train(task, registry.method_class(method)(), (), budget, 0, progress=False, algorithm="sac")
+        rate = steps / (time.perf_counter() - t0)
+    finally:
+        th.set_num_threads(before)
     print(f"{method} (SAC, nightly settings): {rate:.0f} env steps/s of training")
     benchmark.extra_info["env_steps_per_second"] = rate
     benchmark.pedantic(lambda: None, rounds=1, iterations=1)
