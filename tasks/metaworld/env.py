@@ -99,9 +99,7 @@ class MetaWorldEnv(gym.Env):
         super().reset(seed=seed)
         if seed is not None:
             self.raw.seed(seed)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            obs, _ = self.raw.reset()
+        obs, _ = self.raw.reset()
         self.steps = 0
         # The reward of the start state (with a zero action) starts the progress measure.
         reward, _ = self.raw.evaluate_state(obs, np.zeros(4, dtype=np.float32))
@@ -111,9 +109,7 @@ class MetaWorldEnv(gym.Env):
 
     def step(self, action: np.ndarray):
         action = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            obs, reward, _, _, raw_info = self.raw.step(action)
+        obs, reward, _, _, raw_info = self.raw.step(action)
         self.steps += 1
         potential = float(reward) / REWARD_SCALE
         reach = float(tcp_to_object(obs[None])[0])

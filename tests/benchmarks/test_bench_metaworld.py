@@ -1,7 +1,8 @@
 """Meta-World throughput (opt-in): python -m pytest tests/benchmarks/test_bench_metaworld.py
 -m benchmark --benchmark-enable -s. Prints, in one run, raw metaworld env steps/s against the
 adapter's (MetaWorldEnv, and MetaWorldBatch as the training stream uses it) on the same actions
-and episode lengths, and the training throughput at the `metaworld` suite's nightly settings."""
+and episode lengths (best of 3 interleaved rounds), and the training throughput at the
+`metaworld` suite's nightly settings."""
 
 import time
 
@@ -18,6 +19,7 @@ pytestmark = pytest.mark.benchmark
 ENV = "push-v3"
 STEPS = 4_000
 BATCH = 8
+ROUNDS = 3
 
 
 def _actions(n: int) -> np.ndarray:
@@ -61,11 +63,15 @@ def _batch_rate(actions: np.ndarray) -> float:
 
 def test_adapter_overhead_against_raw_metaworld(benchmark):
     actions = _actions(STEPS)
-    rates = {
-        "raw metaworld env": _raw_rate(actions),
-        "MetaWorldEnv": _env_rate(actions),
-        f"MetaWorldBatch x{BATCH}": _batch_rate(actions),
+    paths = {
+        "raw metaworld env": _raw_rate,
+        "MetaWorldEnv": _env_rate,
+        f"MetaWorldBatch x{BATCH}": _batch_rate,
     }
+    rates = dict.fromkeys(paths, 0.0)
+    for _ in range(ROUNDS):  # interleaved rounds, best of each: steadier than one pass
+        for name, rate in paths.items():
+            rates[name] = max(rates[name], rate(actions))
     raw = rates["raw metaworld env"]
     for name, rate in rates.items():
         print(f"{name:>22}: {rate:7.0f} env steps/s ({100 * (1 - rate / raw):+5.1f}% overhead)")
