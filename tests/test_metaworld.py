@@ -22,7 +22,7 @@ from btbench.tasks.metaworld.env import (
     _make_raw,
     tcp_to_object,
 )
-from btbench.tasks.metaworld.scripted import DegradedExpert, Expert
+from btbench.tasks.metaworld.scripted import DegradedExpert, Expert, expert_episode
 from btbench.tasks.metaworld.thresholds import THRESHOLDS, calibrate
 
 MULTI_STAGE = ("metaworld-push", "metaworld-pick-place", "metaworld-drawer-open")
@@ -61,14 +61,8 @@ def _expert_episodes(task_name: str, episodes: int = 20):
     env = MetaWorldEnv(task.env_kwargs["env_name"])
     expert = Expert(task.env_kwargs["env_name"])
     for seed in range(episodes):
-        obs, _ = env.reset(seed=seed)
-        regions, done, terminated = [task.region_of(obs[None])[0]], False, False
-        while not done:
-            obs, _, terminated, truncated, _ = env.step(expert(obs[None])[0])
-            done = terminated or truncated
-            if not done:
-                regions.append(task.region_of(obs[None])[0])
-        yield np.array(regions), terminated
+        states, success = expert_episode(env, expert, seed)
+        yield task.region_of(states[:-1]), success  # the last state ends the episode
 
 
 @pytest.mark.parametrize("task_name", MULTI_STAGE)

@@ -22,7 +22,6 @@ import gymnasium as gym
 import numpy as np
 
 from btbench.bt import BT, Action, Condition, Fallback, Sequence
-from btbench.errors import SpecError
 from btbench.task import EnvGivenController, EnvTask
 from btbench.tasks.metaworld.env import (
     CONFIG,
@@ -30,16 +29,17 @@ from btbench.tasks.metaworld.env import (
     MetaWorldBatch,
     MetaWorldConfig,
     MetaWorldEnv,
+    check_name,
     tcp_to_object,
 )
-from btbench.tasks.metaworld.scripted import DegradedExpert, Expert
+from btbench.tasks.metaworld.scripted import DegradedExpert, Expert, expert_episode
 from btbench.tasks.metaworld.thresholds import threshold
+from btbench.tasks.pushbox.env import STEP_COST  # Table I's per-step reward
 
 ENV_ID = "btbench/MetaWorld-v0"
 if ENV_ID not in gym.registry:
     gym.register(id=ENV_ID, entry_point="btbench.tasks.metaworld.env:MetaWorldEnv")
 
-STEP_COST = -0.001  # Table I's per-step reward, as in push-box
 GRASP_DISTANCE = 0.02  # m: object within this of the tool centre ...
 GRASP_OPENING = 0.6  # ... and the gripper opening (obs 3: 1 open) below this: held
 PROBE_LAYOUTS = 20  # probe states: the expert's episodes on this many layouts ...
@@ -81,16 +81,10 @@ def probe_observations(env_name: str, config: MetaWorldConfig = CONFIG) -> np.nd
     env, expert = MetaWorldEnv(env_name, config), Expert(env_name)
     states = []
     for k in range(PROBE_LAYOUTS):
-        obs, _ = env.reset(seed=PROBE_SEED + k)
-        episode = [obs]
-        done = False
-        while not done:
-            obs, _, terminated, truncated, _ = env.step(expert(obs[None])[0])
-            episode.append(obs)
-            done = terminated or truncated
+        episode, _ = expert_episode(env, expert, PROBE_SEED + k)
         pick = np.linspace(0, len(episode) - 1, PROBE_STATES).round().astype(int)
-        states.extend(episode[i] for i in pick)
-    return np.array(states, dtype=np.float32)
+        states.append(episode[pick])
+    return np.concatenate(states).astype(np.float32)
 
 
 def _given(env_name: str, regions: tuple[str, ...]) -> dict[str, EnvGivenController]:
@@ -158,11 +152,7 @@ def _reach_then(
 
 def two_region(env_name: str, config: MetaWorldConfig = CONFIG) -> EnvTask:
     """Any v3 env: Reach while the tool centre is far from the object, then Manipulate."""
-    if env_name not in ENV_NAMES:
-        raise SpecError(
-            f"unknown Meta-World v3 env {env_name!r} (task 'metaworld:{env_name}'); "
-            f"known: {', '.join(ENV_NAMES)}"
-        )
+    check_name(env_name)  # at task construction, not only when an env is built
     description = f"Meta-World {env_name}: Reach -> Manipulate"
     return _reach_then(f"metaworld:{env_name}", env_name, "manipulate", description, config)
 

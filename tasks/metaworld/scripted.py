@@ -20,7 +20,7 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore")
     import metaworld.policies as policies
 
-from btbench.tasks.metaworld.env import check_name
+from btbench.tasks.metaworld.env import MetaWorldEnv, check_name
 
 # metaworld.policies.move warns on every call with p = 10 ("Constant(s) may be too high").
 warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high")
@@ -62,3 +62,15 @@ class DegradedExpert(Expert):
             rng = np.random.default_rng(zlib.crc32(row.tobytes()))
             actions[k] += self.noise * rng.standard_normal(actions.shape[1])
         return np.clip(actions, -1.0, 1.0)
+
+
+def expert_episode(env: MetaWorldEnv, expert: Expert, seed: int) -> tuple[np.ndarray, bool]:
+    """Every observation of the episode `expert` plays from `env.reset(seed=seed)`, the last
+    one included, and whether it succeeded."""
+    obs, _ = env.reset(seed=seed)
+    states = [obs]
+    while True:
+        obs, _, terminated, truncated, _ = env.step(expert(obs[None])[0])
+        states.append(obs)
+        if terminated or truncated:
+            return np.array(states), terminated

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from btbench.tasks.metaworld.env import ENV_NAMES, MetaWorldEnv, tcp_to_object
-from btbench.tasks.metaworld.scripted import Expert
+from btbench.tasks.metaworld.scripted import Expert, expert_episode
 
 CANDIDATES = (0.03, 0.05, 0.08, 0.10, 0.12, 0.15, 0.20, 0.25)
 FALLBACK = 0.10
@@ -73,25 +73,14 @@ THRESHOLDS: dict[str, float] = {
 }
 
 
-def expert_distances(name: str, seed: int) -> np.ndarray:
-    """Tool-centre-to-object distance at every state of one expert episode."""
-    env, expert = MetaWorldEnv(name), Expert(name)
-    obs, _ = env.reset(seed=seed)
-    distances = [tcp_to_object(obs[None])[0]]
-    while True:
-        obs, _, terminated, truncated, _ = env.step(expert(obs[None])[0])
-        distances.append(tcp_to_object(obs[None])[0])
-        if terminated or truncated:
-            return np.array(distances)
-
-
 def stays_inside(distances: np.ndarray, threshold: float) -> bool:
     inside = np.flatnonzero(distances < threshold)
     return inside.size > 0 and bool((distances[inside[0] :] < threshold).all())
 
 
 def calibrate(name: str, episodes: int = EPISODES) -> float | None:
-    runs = [expert_distances(name, seed) for seed in range(episodes)]
+    env, expert = MetaWorldEnv(name), Expert(name)
+    runs = [tcp_to_object(expert_episode(env, expert, seed)[0]) for seed in range(episodes)]
     for threshold in CANDIDATES:
         if all(stays_inside(d, threshold) for d in runs):
             return threshold
