@@ -15,8 +15,10 @@ from btbench.errors import BtbenchError, SpecError
 
 TIERS = ("smoke", "nightly", "paper")
 _SUITE_KEYS = {"name", "description", "tasks", "seeds", "configuration", "tiers"}
-_CONFIG_KEYS = {"name", "method", "params", "sweep", "given", "tasks", "algorithm"}
 ALGORITHMS = ("ppo", "sac")  # the learning backend's base algorithm; PPO is the paper's
+# A configuration's own `ppo` / `sac` table is laid over the tier's (the learner's settings for
+# this configuration only, as ML-Agents keeps one trainer configuration per behaviour).
+_CONFIG_KEYS = {"name", "method", "params", "sweep", "given", "tasks", "algorithm", *ALGORITHMS}
 
 
 @dataclass(frozen=True)
@@ -28,6 +30,14 @@ class Configuration:
     params: dict[str, Any] = field(default_factory=dict)
     given: tuple[str, ...] = ()
     algorithm: str | None = None  # learned tasks: "ppo" (default) or "sac"; exact tasks: None
+    learner: dict[str, dict[str, Any]] = field(default_factory=dict)  # {"ppo": {...}} overrides
+
+    def budget(self, tier_budget: dict[str, Any]) -> dict[str, Any]:
+        """The tier's budget with this configuration's learner settings laid over it."""
+        budget = dict(tier_budget)
+        for algorithm, settings in self.learner.items():
+            budget[algorithm] = {**budget.get(algorithm, {}), **settings}
+        return budget
 
 
 @dataclass(frozen=True)
@@ -77,7 +87,7 @@ class Suite:
         budget = dict(self.tiers.get(tier, {}))
         seeds = budget.pop("seeds", self.seeds)  # a tier may run fewer (or more) seeds
         return [
-            Cell(self.name, task, config, seed, tier, budget)
+            Cell(self.name, task, config, seed, tier, config.budget(budget))
             for task, configs in self.cells_by_task.items()
             for config in configs
             for seed in seeds
@@ -195,7 +205,10 @@ def _expand(raw: Any, tasks: list[str], fail: Any) -> list[tuple[str, Configurat
             f"configuration {name!r}: unknown algorithm {algorithm!r}; one of {list(ALGORITHMS)}"
         )
     learned = [t for t in config_tasks if registry.task(t).backend != "tabular"]
-    if "algorithm" in raw and len(learned) < len(config_tasks):
+    learner = {a: raw[a] for a in ALGORITHMS if a in raw}
+    if not all(isinstance(v, dict) for v in learner.values()):
+        raise fail(f"configuration {name!r}: {' and '.join(learner)} must be a table")
+    if ("algorithm" in raw or learner) and len(learned) < len(config_tasks):
         exact = next(t for t in config_tasks if t not in learned)
         raise fail(f"configuration {name!r}: task {exact!r} is solved exactly, no algorithm")
     points = [
@@ -215,5 +228,6 @@ def _expand(raw: Any, tasks: list[str], fail: Any) -> list[tuple[str, Configurat
             raise fail(f"configuration {label!r}: {exc}") from None
         for task in config_tasks:
             on = algorithm if task in learned else None  # exact tasks have no algorithm
-            out.append((task, Configuration(label, method_name, merged, given, on)))
+            settings = learner if task in learned else {}
+            out.append((task, Configuration(label, method_name, merged, given, on, settings)))
     return out

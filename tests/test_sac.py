@@ -116,6 +116,8 @@ def test_smoke_tiers_of_the_sac_suites_end_to_end(tmp_path):
         ({"method": "local", "algorithm": "td3"}, "unknown algorithm 'td3'"),
         ({"method": "cooperative-critic"}, "needs algorithm = 'sac'"),
         ({"method": "local", "algorithm": "sac", "tasks": ["gridrooms-chain3"]}, "solved exactly"),
+        ({"method": "local", "ppo": {"n_epochs": 10}, "tasks": ["gridrooms-chain3"]}, "exactly"),
+        ({"method": "local", "ppo": 10}, "ppo must be a table"),
     ],
 )
 def test_suites_name_a_bad_algorithm(config, message):
@@ -124,6 +126,24 @@ def test_suites_name_a_bad_algorithm(config, message):
         config["tasks"] = ["pushbox"]
     with pytest.raises(SpecError, match=message):
         suite.parse(data)
+
+
+def test_a_configuration_lays_its_learner_settings_over_the_tiers():
+    tier = {"steps": 10, "ppo": {"ent_coef": 0.005, "n_epochs": 5}}
+    data = {
+        "name": "x",
+        "tasks": ["pushbox"],
+        "tiers": {"smoke": tier},
+        "configuration": [
+            {"name": "a", "method": "local"},
+            {"name": "b", "method": "single", "ppo": {"n_epochs": 10, "batch_size": 512}},
+        ],
+    }
+    a, b = suite.parse(data).cells("smoke")
+    assert a.budget["ppo"] == {"ent_coef": 0.005, "n_epochs": 5}
+    assert b.budget["ppo"] == {"ent_coef": 0.005, "n_epochs": 10, "batch_size": 512}
+    assert b.budget["steps"] == 10 and b.to_dict()["budget"] == b.budget  # in the manifest
+    assert tier["ppo"] == {"ent_coef": 0.005, "n_epochs": 5}  # the tier is not changed
 
 
 def test_cooperative_critic_runs_exactly_on_tabular_tasks_without_an_algorithm():

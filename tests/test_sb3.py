@@ -6,10 +6,11 @@ import dataclasses
 import numpy as np
 import pandas as pd
 import pytest
+import torch as th
 
 from btbench import registry
 from btbench.cli import main
-from btbench.sb3.learners import GivenController
+from btbench.sb3.learners import GivenController, PPOController
 from btbench.sb3.stream import SharedStream
 from btbench.sb3.train import Budget, TrainingDiverged, train
 from btbench.storage import complete_runs
@@ -74,6 +75,30 @@ def test_staying_in_a_region_bootstraps_from_its_own_value():
     expected = -0.001 + TASK.gamma * controllers[0].value(stream.obs)[0]
     assert batch.returns[0] == pytest.approx(expected, abs=1e-5)
     assert batch.values[0] == pytest.approx(controllers[0].value(before)[0], abs=1e-6)
+
+
+def test_gsde_exploration_is_per_env_resampled_and_matches_the_log_probability():
+    core = TASK.make_batch(64)
+    obs = core.reset(np.arange(64), list(range(64)))
+    sde = {"use_sde": True, "sde_sample_freq": 4, "policy_kwargs": {"log_std_init": -1.6}}
+    learner = PPOController(core.observation_space, core.action_space, sde, seed=0)
+    envs = np.arange(64)
+    steps = [learner.act(obs, envs=envs)[1] for _ in range(4)]
+    # The same matrix for 3 steps (same state, same noise), a fresh draw at the 4th ...
+    assert np.array_equal(steps[0], steps[2]) and not np.allclose(steps[2], steps[3])
+    # ... and one matrix per env: two envs in the same state explore differently.
+    twin = learner.act(obs[[0, 0]], envs=np.array([0, 1]))[1]
+    assert not np.allclose(twin[0], twin[1])
+    # The noise has the spread the stored log probability assumes.
+    draws = []
+    for _ in range(2000):
+        learner._matrices = None
+        draws.append(learner.act(obs[:1], envs=np.array([0]))[1][0])
+    with th.no_grad():
+        std = learner.policy.get_distribution(th.as_tensor(obs[:1])).distribution.stddev
+    assert np.std(draws, axis=0) == pytest.approx(std.numpy()[0], rel=0.1)
+    deterministic = learner.act(obs, deterministic=True, envs=envs)[1]
+    assert np.array_equal(deterministic, learner.act(obs, deterministic=True)[1])
 
 
 SMALL = Budget(steps=1024, n_envs=4, n_steps=64, checkpoints=2, eval_episodes=8)

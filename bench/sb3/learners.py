@@ -111,18 +111,47 @@ class PPOController:
         self.model.set_logger(configure(None, [""]))
         self._low, self._high = action_space.low, action_space.high
         self.updates = 0
+        self._matrices: th.Tensor | None = None  # gSDE: one exploration matrix per stream env
+        self._acts = 0
 
     @property
     def policy(self):
         return self.model.policy
 
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, ...]:
-        """(env actions, raw actions, values, log probs) for a batch of observations."""
+    def act(
+        self, obs: np.ndarray, deterministic: bool = False, envs: np.ndarray | None = None
+    ) -> tuple[np.ndarray, ...]:
+        """(env actions, raw actions, values, log probs) for a batch of observations; `envs`
+        (the stream's env index of each row) keeps gSDE's exploration per env."""
         with th.no_grad():
             tensor = th.as_tensor(obs, dtype=th.float32)
-            actions, values, log_probs = self.policy(tensor, deterministic=deterministic)
+            if self.model.use_sde and not deterministic and envs is not None:
+                actions, values, log_probs = self._explore(tensor, envs)
+            else:
+                actions, values, log_probs = self.policy(tensor, deterministic=deterministic)
         raw = actions.numpy()
         return np.clip(raw, self._low, self._high), raw, values.numpy().ravel(), log_probs.numpy()
+
+    def _explore(self, obs: th.Tensor, envs: np.ndarray) -> tuple[th.Tensor, ...]:
+        """gSDE (Raffin et al. 2022): noise latent(s) @ M_env with one matrix M per stream env,
+        drawn again every `sde_sample_freq` steps the controller acts (-1: after each update).
+        The noise is a smooth function of the state, so a damped agent driven by it moves
+        consistently instead of averaging per-step noise away."""
+        policy = self.policy
+        self._acts += 1
+        freq = self.model.sde_sample_freq
+        if (
+            self._matrices is None
+            or len(self._matrices) <= envs.max()
+            or (freq > 0 and self._acts % freq == 0)
+        ):
+            std = policy.action_dist.get_std(policy.log_std)
+            n = max(int(envs.max()) + 1, 0 if self._matrices is None else len(self._matrices))
+            self._matrices = th.distributions.Normal(th.zeros_like(std), std).sample((n,))
+        distribution = policy.get_distribution(obs)
+        noise = th.einsum("bi,bij->bj", distribution._latent_sde, self._matrices[envs])
+        actions = distribution.distribution.mean + noise
+        return actions, policy.predict_values(obs), distribution.log_prob(actions)
 
     def value(self, obs: np.ndarray) -> np.ndarray:
         with th.no_grad():
@@ -133,6 +162,7 @@ class PPOController:
         self.model._current_progress_remaining = progress_remaining
         self.model.train()
         self.updates += 1
+        self._matrices = None  # the exploration of the new policy
 
     def save(self, path: str) -> None:
         self.model.save(path)
@@ -148,7 +178,9 @@ class GivenController(PPOController):
         super().__init__(*args, **kwargs)
         self.controller = controller
 
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, ...]:
+    def act(
+        self, obs: np.ndarray, deterministic: bool = False, envs: np.ndarray | None = None
+    ) -> tuple[np.ndarray, ...]:
         actions = np.asarray(self.controller.act(obs), dtype=np.float32)
         return actions, actions, self.value(obs), np.zeros(len(obs), dtype=np.float32)
 

@@ -102,7 +102,9 @@ class SACController:
             return th.exp(model.log_ent_coef.detach())
         return model.ent_coef_tensor
 
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, ...]:
+    def act(
+        self, obs: np.ndarray, deterministic: bool = False, envs: np.ndarray | None = None
+    ) -> tuple[np.ndarray, ...]:
         """(env actions, actions in [-1, 1] as stored, None, None) for a batch."""
         if self.warming_up and not deterministic:
             scaled = self._rng.uniform(-1.0, 1.0, (len(obs), *self._low.shape)).astype(np.float32)

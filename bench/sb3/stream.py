@@ -93,7 +93,7 @@ class SharedStream:
             for r, controller in self.controllers.items():
                 idx = np.flatnonzero(region == r)
                 if idx.size:
-                    env_actions, raw, values, log_probs = controller.act(obs[idx])
+                    env_actions, raw, values, log_probs = controller.act(obs[idx], envs=idx)
                     actions[idx] = env_actions
                     acted[r] = (idx, raw, values, log_probs)
             next_obs, task_reward, terminated, truncated, info = self.core.step(actions)

@@ -31,7 +31,10 @@ class PushBoxConfig:
     agent_radius: float = 0.15  # m
     agent_mass: float = 1.0  # kg
     force_scale: float = 5.0  # N at action 1
-    agent_damping: float = 2.0  # N s/m: top speed force_scale / agent_damping = 2.5 m/s
+    # N s/m: top speed force_scale / agent_damping = 1.25 m/s. At 2.5 m/s (damping 2) the local
+    # Move To delivered the agent into the Push region so fast that Push (RL) learned to brake
+    # and then stand still on about half the seeds (results/calibration/pushbox.md).
+    agent_damping: float = 4.0
     box_damping: float = 3.0  # N s/m, viscous friction of the box on the floor
     box_friction: float = 0.0  # N, Coulomb friction: a dead zone that stalled PPO (see notes)
     timestep: float = 0.01  # s, physics step

@@ -28,6 +28,7 @@ TOP, BOTTOM, NONE = 1, -1, 0  # which exit an episode left the pen by
 class GatesConfig(PushBoxConfig):
     half_size: float = 2.0  # a 4 m plane: the pen at the left, the box right of it
     time_limit: int = 400  # control steps (20 s): the paths are longer than in push-box
+    agent_damping: float = 2.0  # top speed 2.5 m/s: the scene was calibrated and run with it
     goal_width: float = 4.0  # m: the strip runs along the whole top or bottom edge
     pen_left: float = -1.9  # m, x of the pen's left wall (0.1 m inside the plane's edge)
     pen_width: float = 1.2  # m, inner width of the pen along x
