@@ -36,8 +36,17 @@ class Configuration:
         """The tier's budget with this configuration's learner settings laid over it."""
         budget = dict(tier_budget)
         for algorithm, settings in self.learner.items():
-            budget[algorithm] = {**budget.get(algorithm, {}), **settings}
+            budget[algorithm] = _merged(budget.get(algorithm, {}), settings)
         return budget
+
+
+def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """`over` laid over `base`, tables merged key by key (e.g. policy_kwargs)."""
+    out = dict(base)
+    for key, value in over.items():
+        both = isinstance(value, dict) and isinstance(out.get(key), dict)
+        out[key] = _merged(out[key], value) if both else value
+    return out
 
 
 @dataclass(frozen=True)

@@ -130,6 +130,7 @@ def test_suites_name_a_bad_algorithm(config, message):
 
 def test_a_configuration_lays_its_learner_settings_over_the_tiers():
     tier = {"steps": 10, "ppo": {"ent_coef": 0.005, "n_epochs": 5}}
+    net = {"policy_kwargs": {"net_arch": [8]}}
     data = {
         "name": "x",
         "tasks": ["pushbox"],
@@ -137,13 +138,17 @@ def test_a_configuration_lays_its_learner_settings_over_the_tiers():
         "configuration": [
             {"name": "a", "method": "local"},
             {"name": "b", "method": "single", "ppo": {"n_epochs": 10, "batch_size": 512}},
+            {"name": "c", "method": "single", "ppo": net},
         ],
     }
-    a, b = suite.parse(data).cells("smoke")
+    a, b, c = suite.parse(data).cells("smoke")
     assert a.budget["ppo"] == {"ent_coef": 0.005, "n_epochs": 5}
     assert b.budget["ppo"] == {"ent_coef": 0.005, "n_epochs": 10, "batch_size": 512}
     assert b.budget["steps"] == 10 and b.to_dict()["budget"] == b.budget  # in the manifest
     assert tier["ppo"] == {"ent_coef": 0.005, "n_epochs": 5}  # the tier is not changed
+    tier["ppo"]["policy_kwargs"] = {"log_std_init": -1.0}  # tables merge key by key
+    (c,) = [cell for cell in suite.parse(data).cells("smoke") if cell.configuration.name == "c"]
+    assert c.budget["ppo"]["policy_kwargs"] == {"log_std_init": -1.0, "net_arch": [8]}
 
 
 def test_cooperative_critic_runs_exactly_on_tabular_tasks_without_an_algorithm():
