@@ -237,6 +237,5 @@ def _expand(raw: Any, tasks: list[str], fail: Any) -> list[tuple[str, Configurat
             raise fail(f"configuration {label!r}: {exc}") from None
         for task in config_tasks:
             on = algorithm if task in learned else None  # exact tasks have no algorithm
-            settings = learner if task in learned else {}
-            out.append((task, Configuration(label, method_name, merged, given, on, settings)))
+            out.append((task, Configuration(label, method_name, merged, given, on, learner)))
     return out
