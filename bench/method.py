@@ -6,7 +6,8 @@ A method states its rules once and every backend applies them (DESIGN.md, "Metho
   or None for a plain actor; `blend_within`: where it blends (inf: at every state);
 - `monolithic`: one controller for the whole task instead of one per region;
 - `trains_backwards`: the boundary value reads the next regions' values, so a learning backend
-  trains regions one at a time from the last to the first (Lemma 3) instead of all at once.
+  trains regions one at a time from the last to the first (Lemma 3) instead of all at once;
+  `refines_next_values`: whether the later regions' value estimates keep learning meanwhile.
 The tabular backend always solves regions from the last to the first, so `boundary_value` can
 read the values of the regions after the current one.
 
@@ -60,6 +61,11 @@ class Method:
 
     def cooperative_weight(self) -> float | None:
         return None
+
+    def refines_next_values(self) -> bool:
+        """Whether a backwards-trained method keeps fitting the later regions' value estimates
+        (policy evaluation only) while an earlier region learns."""
+        return False
 
     def blend_within(self) -> float:
         """Where a cooperative objective blends: within this distance of the region's exit

@@ -10,6 +10,7 @@ import torch as th
 
 from btbench import registry
 from btbench.cli import main
+from btbench.errors import SpecError
 from btbench.sb3.learners import GivenController, PPOController
 from btbench.sb3.stream import SharedStream
 from btbench.sb3.train import Budget, TrainingDiverged, train
@@ -117,6 +118,34 @@ def test_vf_chained_trains_backwards_with_a_frozen_push():
     stages = trained.curves.groupby("stage")["region"].unique()
     assert set(stages[0]) == {"move to", "push"} and set(stages[1]) >= {"move to"}
     assert len(trained.probes) == 2
+
+
+def test_refine_next_fits_the_frozen_push_critic_and_keeps_its_policy():
+    vf = registry.method_class("vf-chained")
+    frozen = train(TASK, vf(), (), SMALL, 0, progress=False).controllers[1].policy
+    refined = train(TASK, vf({"refine_next": True}), (), SMALL, 0, progress=False)
+    refined = refined.controllers[1].policy
+
+    def parameters(policy, value: bool):
+        return {
+            k: v
+            for k, v in policy.state_dict().items()
+            if k.startswith(("value_net", "mlp_extractor.value_net")) == value
+        }
+
+    for key, tensor in parameters(frozen, value=False).items():
+        assert th.equal(tensor, parameters(refined, value=False)[key]), key
+    changed = [
+        not th.equal(tensor, parameters(refined, value=True)[key])
+        for key, tensor in parameters(frozen, value=True).items()
+    ]
+    assert changed and all(changed)
+
+
+def test_refine_next_needs_v_critics():
+    with pytest.raises(SpecError, match="refine_next .* needs algorithm 'ppo'"):
+        vf = registry.method_class("vf-chained")({"refine_next": True})
+        train(TASK, vf, (), dataclasses.replace(SMALL, sac={"learning_starts": 8}), 0, False, "sac")
 
 
 def test_smoke_tier_end_to_end_is_deterministic(tmp_path):

@@ -164,6 +164,29 @@ class PPOController:
         self.updates += 1
         self._matrices = None  # the exploration of the new policy
 
+    def train_value(self, batch: Batch) -> None:
+        """Policy evaluation: the PPO value loss alone on TD(lambda) targets (GAE returns). The
+        value network is separate from the policy's (SB3's MlpPolicy), so the actions do not
+        change: Adam steps only parameters that received a gradient."""
+        model = self.model
+        policy = model.policy
+        policy.set_training_mode(True)
+        obs = th.as_tensor(batch.obs, dtype=th.float32)
+        returns = th.as_tensor(batch.returns, dtype=th.float32)
+        generator = np.random.default_rng(self.updates)
+        for _ in range(model.n_epochs):
+            order = generator.permutation(len(batch))
+            for start in range(0, len(batch), model.batch_size):
+                take = order[start : start + model.batch_size]
+                values = policy.predict_values(obs[take]).flatten()
+                loss = model.vf_coef * F.mse_loss(returns[take], values)
+                policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(policy.parameters(), model.max_grad_norm)
+                policy.optimizer.step()
+        policy.set_training_mode(False)
+        self.updates += 1
+
     def save(self, path: str) -> None:
         self.model.save(path)
 
@@ -185,24 +208,7 @@ class GivenController(PPOController):
         return actions, actions, self.value(obs), np.zeros(len(obs), dtype=np.float32)
 
     def train(self, batch: Batch, progress_remaining: float) -> None:
-        model = self.model
-        policy = model.policy
-        policy.set_training_mode(True)
-        obs = th.as_tensor(batch.obs, dtype=th.float32)
-        returns = th.as_tensor(batch.returns, dtype=th.float32)
-        generator = np.random.default_rng(self.updates)
-        for _ in range(model.n_epochs):
-            order = generator.permutation(len(batch))
-            for start in range(0, len(batch), model.batch_size):
-                take = order[start : start + model.batch_size]
-                values = policy.predict_values(obs[take]).flatten()
-                loss = model.vf_coef * F.mse_loss(returns[take], values)
-                policy.optimizer.zero_grad()
-                loss.backward()
-                th.nn.utils.clip_grad_norm_(policy.parameters(), model.max_grad_norm)
-                policy.optimizer.step()
-        policy.set_training_mode(False)
-        self.updates += 1
+        self.train_value(batch)
 
 
 def _filled_buffer(model: PPO, batch: Batch) -> RolloutBuffer:

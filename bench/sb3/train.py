@@ -108,6 +108,13 @@ def train(
     th.manual_seed(seed)
     given = task.given(given_names)
     stages = plan(method, task, given, budget)
+    later_learned = [r for r in range(1, task.n_regions) if r not in given]
+    if method.refines_next_values() and algorithm != "ppo" and later_learned:
+        raise SpecError(
+            f"{method.name}: refine_next fits V critics by policy evaluation; "
+            f"it needs algorithm 'ppo' (region {task.region_order[later_learned[0]]!r} "
+            f"learns on {algorithm})"
+        )
     core = task.make_batch(1)
     spaces = (core.observation_space, core.action_space)
     ppo = budget.ppo | {"gamma": task.gamma}
@@ -143,6 +150,7 @@ def train(
             for r, role in stage.roles.items()
         }
         learning = {r for r, role in stage.roles.items() if role != FROZEN}
+        evaluating = _refined(method, stage.roles, controllers)
         if eta is not None:
             _cooperate(task, method, controllers, eta)
         composed = ComposedPolicy(controllers, regions)
@@ -163,6 +171,9 @@ def train(
                 _check_finite(batches[r].targets, task, r, stream.steps)
                 controllers[r].train(batches[r], max(remaining, 0.0))
                 _check_finite(_parameters(controllers[r]), task, r, stream.steps)
+            for r in evaluating & set(batches):
+                _check_finite(batches[r].targets, task, r, stream.steps)
+                controllers[r].train_value(batches[r])
             done_steps += chunk
             bar.update(chunk)
             while done_steps >= next_probe:
@@ -206,6 +217,13 @@ def _cooperate(task: EnvTask, method: Method, controllers: dict, eta: float) -> 
                 return th.as_tensor(task.boundary_distance(region, obs.numpy()) < within)
 
         make_cooperative(own.model, nxt.policy.critic, eta, where)
+
+
+def _refined(method: Method, roles: dict, controllers: dict) -> set[int]:
+    """The frozen regions whose value estimates keep learning (vf-chained `refine_next`)."""
+    if not method.refines_next_values():
+        return set()
+    return {r for r, role in roles.items() if role == FROZEN}
 
 
 def _single_region(obs: np.ndarray) -> np.ndarray:
