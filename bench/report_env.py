@@ -289,7 +289,8 @@ def _vf_figure(task: str, vf: pd.DataFrame, path: Path) -> Path:
 
 def _success_figure(task: str, runs: list[Run], configs: list[str], path: Path) -> Path:
     """Success rate and success duration per configuration with 95% CIs across seeds."""
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    # Horizontal bars, one row per configuration under its full name: readable at any count.
+    fig, axes = plt.subplots(1, 2, figsize=(10, 1.0 + 0.38 * len(configs)), sharey=True)
     for k, (column, label) in enumerate(
         [("success", "success rate %"), ("length", "success duration")]
     ):
@@ -307,11 +308,12 @@ def _success_figure(task: str, runs: list[Run], configs: list[str], path: Path) 
             mean = values.mean() if values.size else np.nan
             means.append(mean)
             errors.append([mean - lo, hi - mean])
-        axes[k].bar(range(len(configs)), means, yerr=np.array(errors).T, capsize=3)
-        axes[k].set_xticks(range(len(configs)))
-        axes[k].set_xticklabels([c.split(" ")[0] for c in configs], fontsize=7)
-        axes[k].set_ylabel(label)
-    fig.suptitle(f"{task}: " + ", ".join(configs), fontsize=6)
+        axes[k].barh(range(len(configs)), means, xerr=np.array(errors).T, capsize=3)
+        axes[k].set_yticks(range(len(configs)))
+        axes[k].set_yticklabels(configs, fontsize=7)
+        axes[k].set_xlabel(label + " (95% CI across seeds)")
+    axes[0].invert_yaxis()  # the table's order, top to bottom (the y axis is shared)
+    fig.suptitle(f"{task}: success rate and success duration", fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
 
