@@ -1,5 +1,7 @@
 """The cooperative-critic actor objective on SAC (issue 4 groundwork)."""
 
+from copy import deepcopy
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -7,6 +9,8 @@ import torch as th
 from stable_baselines3 import SAC
 
 from btbench.sb3.cooperative import BlendedCritic, make_cooperative
+from btbench.sb3.learners import Replay
+from btbench.sb3.sac import SACController, _extend
 from btbench.tasks.pushbox import ENV_ID
 
 
@@ -87,3 +91,46 @@ def test_eta_outside_the_unit_interval_is_rejected():
     own, other = sac(0), sac(1)
     with pytest.raises(ValueError, match=r"eta must be in \[0, 1\]"):
         make_cooperative(own, other.policy.critic, eta=1.5)
+
+
+def controllers_with_data(seeds: tuple[int, ...]) -> list[SACController]:
+    env = gym.make(ENV_ID)
+    rng = np.random.default_rng(0)
+    n = 1024
+    dim = env.observation_space.shape[0]
+    rows = Replay(
+        rng.uniform(-1, 1, (n, dim)).astype(np.float32),
+        rng.uniform(-1, 1, (n, 2)).astype(np.float32),
+        rng.normal(size=n).astype(np.float32),
+        rng.uniform(-1, 1, (n, dim)).astype(np.float32),
+        np.zeros(n, np.float32),
+    )
+    out = []
+    for seed in seeds:
+        spaces = (env.observation_space, env.action_space)
+        controller = SACController(*spaces, {"batch_size": 64}, seed)
+        _extend(controller.buffer, rows)
+        out.append(controller)
+    return out
+
+
+def test_the_training_update_keeps_the_next_critic_and_is_sac_at_eta_one():
+    """Through the update the runner uses (SACUpdate): the next critic stays as it was, and
+    eta = 1 trains bit for bit as the plain controller does."""
+    blended, plain, other = controllers_with_data((0, 0, 1))
+    next_before = deepcopy(other.policy.critic.state_dict())
+    make_cooperative(blended.model, other.policy.critic, eta=1.0)
+    for controller in (blended, plain):
+        th.manual_seed(0)
+        controller.update(20)
+    assert all(th.equal(v, next_before[k]) for k, v in other.policy.critic.state_dict().items())
+    for name in ("actor", "critic", "critic_target"):
+        mine, theirs = (getattr(c.model.policy, name).state_dict() for c in (blended, plain))
+        assert all(th.equal(mine[k], theirs[k]) for k in mine)
+    cooperative, alone = controllers_with_data((0, 0))
+    make_cooperative(cooperative.model, other.policy.critic, eta=0.5)
+    for controller in (cooperative, alone):
+        th.manual_seed(0)
+        controller.update(20)
+    assert not th.equal(cooperative.policy.actor.mu.weight, alone.policy.actor.mu.weight)
+    assert all(th.equal(v, next_before[k]) for k, v in other.policy.critic.state_dict().items())

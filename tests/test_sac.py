@@ -1,5 +1,7 @@
 """The SAC learner: its soft value estimate, its replay writes, and the algorithm switch."""
 
+from copy import deepcopy
+
 import gymnasium as gym
 import numpy as np
 import pandas as pd
@@ -46,6 +48,7 @@ def test_soft_value_matches_monte_carlo_returns_of_a_fixed_policy():
         "value_samples": 64,
         "learning_rate": 1e-3,
         "tau": 0.05,  # policy evaluation converges in a few thousand steps
+        "batch_size": 1024,
         "policy_kwargs": {"net_arch": [64, 64]},
     }
     controller = SACController(SPACE, SPACE, sac, seed=0)
@@ -56,8 +59,9 @@ def test_soft_value_matches_monte_carlo_returns_of_a_fixed_policy():
     x_next, reward = dynamics(x, a)
     _extend(controller.buffer, Replay(x, a, reward, x_next, np.zeros(len(x), np.float32)))
     for rate in (1e-3, 1e-4):  # then a smaller step: twin-critic minimum biases noise low
-        controller.model.lr_schedule = lambda _, rate=rate: rate
-        controller.model.train(gradient_steps=1_500, batch_size=1024)
+        for group in controller.model.critic.optimizer.param_groups:
+            group["lr"] = rate
+        controller.update(1_500)
     starts = np.array([[-0.9], [-0.4], [0.0], [0.5], [1.0]], dtype=np.float32)
     estimate = controller.value(starts)
     soft, plain = monte_carlo(controller, starts, rollouts=2_000)
@@ -67,6 +71,45 @@ def test_soft_value_matches_monte_carlo_returns_of_a_fixed_policy():
     assert np.abs(estimate - soft).max() < 0.1 * np.abs(soft).max()
     # ... and the entropy term is in it: nearer the soft returns than the plain ones everywhere.
     assert np.all(np.abs(estimate - soft) < np.abs(estimate - plain))
+
+
+def test_gradient_steps_match_sb3_sac_train_on_the_same_minibatches():
+    rng = np.random.default_rng(1)
+    obs_space = gym.spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
+    act_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+    n = 512
+    rows = Replay(
+        rng.uniform(-1, 1, (n, 5)).astype(np.float32),
+        rng.uniform(-1, 1, (n, 2)).astype(np.float32),
+        rng.normal(size=n).astype(np.float32),
+        rng.uniform(-1, 1, (n, 5)).astype(np.float32),
+        (rng.random(n) < 0.1).astype(np.float32),
+    )
+    sac = {"batch_size": 64, "learning_rate": 1e-2}  # a large rate: differences would show
+    ours, reference = (SACController(obs_space, act_space, sac, seed=3) for _ in range(2))
+    for controller in (ours, reference):
+        _extend(controller.buffer, rows)
+    batches = [th.as_tensor(rng.integers(0, n, 64)) for _ in range(5)]
+    ours.update.sample = lambda size: [a[batches[ours.update._steps]] for a in ours.update._arrays]
+
+    def sb3_sample(size: int, env=None):
+        return reference.buffer._get_samples(batches[reference.model._n_updates].numpy())
+
+    reference.buffer.sample = sb3_sample
+    names = ("actor", "critic", "critic_target")
+    start = {name: deepcopy(getattr(ours.model, name).state_dict()) for name in names}
+    for step in range(5):
+        th.manual_seed(step)  # the same action noise for both
+        ours.update(1)
+        th.manual_seed(step)
+        reference.model.train(gradient_steps=1, batch_size=64)
+    for name in names:
+        mine = getattr(ours.model, name).state_dict()
+        theirs = getattr(reference.model, name).state_dict()
+        for key, value in mine.items():
+            assert not th.equal(value, start[name][key]), f"{name}.{key} did not train"
+            th.testing.assert_close(value, theirs[key], rtol=1e-4, atol=1e-5)
+    th.testing.assert_close(ours.model.log_ent_coef, reference.model.log_ent_coef)
 
 
 def test_replay_writes_wrap_around_like_add():

@@ -15,6 +15,15 @@ s' (r + gamma * V(s')), so a forward crossing valued by the next region's V cont
 region's soft return exactly as one SAC over both regions would; it is the expected return of
 the soft reward r_t - alpha * log pi(a_t | s_t) (tests/test_sac.py checks it against Monte
 Carlo returns of a fixed policy).
+
+The gradient steps are `SACUpdate`, not `SAC.train`: the same losses in the same order (entropy
+coefficient, critic, actor on the updated critic, Polyak target), on SB3's networks and
+optimizers, with less Python per step: minibatches indexed straight from the replay arrays with
+the controller's own torch generator, the Gaussian log-density in its reparameterised form, Adam
+fused, the target update one `_foreach_lerp_`, the critic's parameters out of the actor's
+backward pass. SAC's cost here is its gradient steps (64 x 64 networks, so per-op overhead, not
+arithmetic): 1.6x faster per step than `SAC.train` (tests/benchmarks/test_bench_training.py
+prints both); tests/test_sac.py checks one step against `SAC.train` on the same minibatch.
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import configure
+from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
 
 from btbench.sb3.learners import Replay, _SpacesEnv
 
@@ -46,6 +56,7 @@ SAC_DEFAULTS: dict[str, Any] = {
     "policy_kwargs": {"net_arch": [64, 64]},
 }
 _CHUNK_ROWS = 4096
+_LOG_SQRT_2PI = 0.5 * float(np.log(2.0 * np.pi))
 # Ours, not SAC's constructor arguments.
 LEARNER_DEFAULTS: dict[str, Any] = {
     "utd": 0.25,  # gradient steps per new transition of the region
@@ -79,6 +90,7 @@ class SACController:
             **params,
         )
         self.model.set_logger(configure(None, [""]))
+        self.update = SACUpdate(self.model, seed)
         self._low, self._high = action_space.low, action_space.high
         self._rng = np.random.default_rng(seed)
         self._credit = 0.0
@@ -139,11 +151,152 @@ class SACController:
         self._credit -= steps
         if steps:
             self.model._current_progress_remaining = progress_remaining
-            self.model.train(gradient_steps=steps, batch_size=self.model.batch_size)
+            self.update(steps)
             self.updates += 1
 
     def save(self, path: str) -> None:
         self.model.save(path, exclude=["replay_buffer"])
+
+
+class SACUpdate:
+    """`SAC.train(gradient_steps)` for a constant learning rate (module docstring).
+
+    The actor's objective reads `model.critic`, which cooperative-critic replaces by its blend
+    (btbench.sb3.cooperative); the critic's loss reads the own critic, `model.policy.critic`.
+    """
+
+    def __init__(self, model: SAC, seed: int) -> None:
+        self.model = model
+        self.generator = th.Generator().manual_seed(seed)
+        rate = model.lr_schedule(1)
+        critic = model.policy.critic
+        if model.policy.optimizer_class is th.optim.Adam:  # SB3's, fused (same arithmetic)
+            kwargs = model.policy.optimizer_kwargs | {"lr": rate, "fused": True}
+            model.actor.optimizer = th.optim.Adam(model.actor.parameters(), **kwargs)
+            critic.optimizer = th.optim.Adam(critic.parameters(), **kwargs)
+        if model.log_ent_coef is not None:
+            model.ent_coef_optimizer = th.optim.Adam([model.log_ent_coef], lr=rate, fused=True)
+        self._steps = 0
+        self._critic_params = list(critic.parameters())
+        self._actor_params = list(model.actor.parameters())
+        self._target_params = list(model.critic_target.parameters())
+        buffer = model.replay_buffer
+        self._arrays = [
+            th.from_numpy(a[:, 0])
+            for a in (
+                buffer.observations,
+                buffer.actions,
+                buffer.rewards,
+                buffer.next_observations,
+                buffer.dones,
+            )
+        ]
+
+    def sample(self, batch_size: int) -> list[th.Tensor]:
+        index = th.randint(self.model.replay_buffer.size(), (batch_size,), generator=self.generator)
+        return [a[index] for a in self._arrays]
+
+    def policy_sample(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """A squashed-Gaussian action and its log-probability, as `actor.action_log_prob`."""
+        actor = self.model.actor
+        latent = actor.latent_pi(obs)
+        mean = actor.mu(latent)
+        log_std = actor.log_std(latent).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        noise = th.randn_like(mean)
+        action = th.tanh(mean + log_std.exp() * noise)
+        log_prob = (-0.5 * noise.square() - log_std - _LOG_SQRT_2PI).sum(dim=1)
+        log_prob = log_prob - th.log(1.0 - action.square() + 1e-6).sum(dim=1)
+        return action, log_prob
+
+    def __call__(self, gradient_steps: int) -> None:
+        model = self.model
+        model.policy.set_training_mode(True)
+        critic = model.policy.critic
+        for _ in range(gradient_steps):
+            obs, actions, rewards, next_obs, dones = self.sample(model.batch_size)
+            actions_pi, log_prob = self.policy_sample(obs)
+            if model.ent_coef_optimizer is not None:
+                ent_coef = model.log_ent_coef.detach().exp()
+                # the gradient of SAC's loss -(log_ent_coef * (log_prob + target)).mean()
+                shortfall = log_prob.detach() + model.target_entropy
+                model.log_ent_coef.grad = -shortfall.mean().reshape(1)
+                _adam_step(model.ent_coef_optimizer)
+            else:
+                ent_coef = model.ent_coef_tensor
+            with th.no_grad():
+                next_actions, next_log_prob = self.policy_sample(next_obs)
+                next_q = _min_q(model.critic_target(next_obs, next_actions))
+                soft = next_q - ent_coef * next_log_prob
+                target = (rewards + (1.0 - dones) * model.gamma * soft).unsqueeze(1)
+            current = th.cat(critic(obs, actions), dim=1)
+            critic_loss = 0.5 * (current - target).square().mean(dim=0).sum()
+            _zero_grad(self._critic_params)
+            critic_loss.backward()
+            _adam_step(critic.optimizer)
+            critic.requires_grad_(False)  # the actor's loss needs no critic gradients
+            actor_loss = (ent_coef * log_prob - _min_q(model.critic(obs, actions_pi))).mean()
+            if actor_loss.requires_grad:  # not when a test holds the policy fixed
+                _zero_grad(self._actor_params)
+                actor_loss.backward()
+                _adam_step(model.actor.optimizer)
+            critic.requires_grad_(True)
+            self._steps += 1
+            if self._steps % model.target_update_interval == 0:
+                with th.no_grad():
+                    th._foreach_lerp_(self._target_params, self._critic_params, model.tau)
+        model._n_updates += gradient_steps
+
+
+def _adam_step(optimizer: th.optim.Adam) -> None:
+    """`optimizer.step()` of a fused Adam with one parameter group, without its Python: the
+    first step builds the state, later ones call the fused kernel on it directly."""
+    cache = getattr(optimizer, "_btbench_fused", None)
+    if cache is None or cache is False:
+        optimizer.step()
+        if cache is False:
+            return
+        group = optimizer.param_groups[0]
+        plain = len(optimizer.param_groups) == 1 and group["fused"] and not group["amsgrad"]
+        if not plain or group["maximize"] or group["differentiable"]:
+            optimizer._btbench_fused = False  # not the case the direct call covers
+            return
+        params = group["params"]
+        states = [optimizer.state[p] for p in params]
+        cache = optimizer._btbench_fused = (
+            params,
+            [state["exp_avg"] for state in states],
+            [state["exp_avg_sq"] for state in states],
+            [state["step"] for state in states],
+            group,
+        )
+        return
+    params, exp_avg, exp_avg_sq, steps, group = cache
+    beta1, beta2 = group["betas"]
+    th._foreach_add_(steps, 1)
+    th._fused_adam_(
+        params,
+        [p.grad for p in params],
+        exp_avg,
+        exp_avg_sq,
+        [],
+        steps,
+        lr=group["lr"],
+        beta1=beta1,
+        beta2=beta2,
+        weight_decay=group["weight_decay"],
+        eps=group["eps"],
+        amsgrad=False,
+        maximize=False,
+    )
+
+
+def _zero_grad(params: list[th.Tensor]) -> None:
+    for p in params:
+        p.grad = None
+
+
+def _min_q(q_values: tuple[th.Tensor, ...]) -> th.Tensor:
+    return th.cat(q_values, dim=1).amin(dim=1)
 
 
 def _extend(buffer: ReplayBuffer, replay: Replay) -> None:
