@@ -22,7 +22,7 @@ optimizers, with less Python per step: minibatches indexed straight from the rep
 the controller's own torch generator, the Gaussian log-density in its reparameterised form, Adam
 fused, the target update one `_foreach_lerp_`, the critic's parameters out of the actor's
 backward pass. SAC's cost here is its gradient steps (64 x 64 networks, so per-op overhead, not
-arithmetic): 1.6x faster per step than `SAC.train` (tests/benchmarks/test_bench_training.py
+arithmetic): about 1.8x faster per step than `SAC.train` (tests/benchmarks/test_bench_training.py
 prints both); tests/test_sac.py checks one step against `SAC.train` on the same minibatch.
 """
 
@@ -233,13 +233,13 @@ class SACUpdate:
             _zero_grad(self._critic_params)
             critic_loss.backward()
             _adam_step(critic.optimizer)
-            critic.requires_grad_(False)  # the actor's loss needs no critic gradients
+            _requires_grad(self._critic_params, False)  # the actor's loss needs no critic grads
             actor_loss = (ent_coef * log_prob - _min_q(model.critic(obs, actions_pi))).mean()
             if actor_loss.requires_grad:  # not when a test holds the policy fixed
                 _zero_grad(self._actor_params)
                 actor_loss.backward()
                 _adam_step(model.actor.optimizer)
-            critic.requires_grad_(True)
+            _requires_grad(self._critic_params, True)
             self._steps += 1
             if self._steps % model.target_update_interval == 0:
                 with th.no_grad():
@@ -288,6 +288,11 @@ def _adam_step(optimizer: th.optim.Adam) -> None:
         amsgrad=False,
         maximize=False,
     )
+
+
+def _requires_grad(params: list[th.Tensor], flag: bool) -> None:
+    for p in params:
+        p.requires_grad_(flag)
 
 
 def _zero_grad(params: list[th.Tensor]) -> None:
