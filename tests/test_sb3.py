@@ -142,6 +142,20 @@ def test_refine_next_fits_the_frozen_push_critic_and_keeps_its_policy():
     assert changed and all(changed)
 
 
+def test_nan_in_a_refined_critic_is_reported(monkeypatch):
+    refit = PPOController.train_value
+
+    def poisoned(self, replay):
+        refit(self, replay)
+        with th.no_grad():
+            next(self.policy.value_net.parameters()).fill_(np.nan)
+
+    monkeypatch.setattr(PPOController, "train_value", poisoned)
+    vf = registry.method_class("vf-chained")({"refine_next": True})
+    with pytest.raises(TrainingDiverged, match="NaN or inf in training of pushbox region 'push'"):
+        train(TASK, vf, (), SMALL, seed=0, progress=False)
+
+
 def test_refine_next_needs_v_critics():
     with pytest.raises(SpecError, match="refine_next .* needs algorithm 'ppo'"):
         vf = registry.method_class("vf-chained")({"refine_next": True})

@@ -174,6 +174,7 @@ def train(
             for r in evaluating & set(batches):
                 _check_finite(batches[r].targets, task, r, stream.steps)
                 controllers[r].train_value(batches[r])
+                _check_finite(_parameters(controllers[r]), task, r, stream.steps)
             done_steps += chunk
             bar.update(chunk)
             while done_steps >= next_probe:
