@@ -152,7 +152,9 @@ def test_nan_in_a_refined_critic_is_reported(monkeypatch):
 
     monkeypatch.setattr(PPOController, "train_value", poisoned)
     vf = registry.method_class("vf-chained")({"refine_next": True})
-    with pytest.raises(TrainingDiverged, match="NaN or inf in training of pushbox region 'push'"):
+    # at the refit that broke it (the second stage's first batch), not one batch later
+    first = SMALL.n_steps * SMALL.n_envs
+    with pytest.raises(TrainingDiverged, match=f"region 'push' at step {first}$"):
         train(TASK, vf, (), SMALL, seed=0, progress=False)
 
 
