@@ -1,15 +1,15 @@
 """The cooperative-critic actor objective (Erskine et al. 2022, CCP) on SB3's SAC.
 
-SAC's `train()` computes its actor loss from `self.critic(obs, actions_pi)`, with actions that
-carry gradients from the actor, and its critic loss from `self.critic(obs, replay_actions)`,
-with actions that do not. `BlendedCritic` stands in for `model.critic`: on the actor's path it
-returns eta * Q_own + (1 - eta) * Q_next, Q_next from the next region's critic, frozen: it is
-called with detached copies of its parameters (`torch.func.functional_call`), so the actor's
-gradient flows through the actions into Q_next but never into the next critic's parameters,
-while the next region keeps training that critic on its own; it is not a parameter of this
-model, so neither the optimizer nor the target update touch it. On the critic's path it is the
-own critic unchanged. With eta = 1 the
-actor loss is exactly SAC's own.
+SAC's update (SB3's `SAC.train` and the learner's `SACUpdate` alike) computes its actor loss
+from `model.critic(obs, actions_pi)`, with actions that carry gradients from the actor, and its
+critic loss from the own critic on replay actions, which do not. `BlendedCritic` stands in for
+`model.critic`: on the actor's path it returns eta * Q_own + (1 - eta) * Q_next, Q_next from the
+next region's critic, frozen: it is called with detached copies of its parameters
+(`torch.func.functional_call`), so the actor's gradient flows through the actions into Q_next
+but never into the next critic's parameters, while the next region keeps training that critic on
+its own; it is not a parameter of this model, so neither the optimizer nor the target update
+touch it. On the critic's path it is the own critic unchanged. With eta = 1 the actor loss is
+exactly SAC's own.
 
 Because eta >= 0, min_i(eta * Q_i + c) = eta * min_i Q_i + c, so blending each of SAC's twin
 critics with the same Q_next term gives eta * min_i Q_own_i + (1 - eta) * min_j Q_next_j.
