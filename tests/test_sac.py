@@ -112,6 +112,15 @@ def test_gradient_steps_match_sb3_sac_train_on_the_same_minibatches():
     th.testing.assert_close(ours.model.log_ent_coef, reference.model.log_ent_coef)
 
 
+@pytest.mark.parametrize(
+    ("setting", "message"),
+    [({"use_sde": True}, "use_sde"), ({"learning_rate": lambda left: 1e-3 * left}, "constant")],
+)
+def test_settings_the_update_does_not_cover_are_rejected(setting, message):
+    with pytest.raises(SpecError, match=message):
+        SACController(SPACE, SPACE, setting, seed=0)
+
+
 def test_replay_writes_wrap_around_like_add():
     controller = SACController(SPACE, SPACE, {"buffer_size": 5}, seed=0)
     for start in (0, 3):

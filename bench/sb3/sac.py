@@ -38,6 +38,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import configure
 from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
 
+from btbench.errors import SpecError
 from btbench.sb3.learners import Replay, _SpacesEnv
 
 SAC_DEFAULTS: dict[str, Any] = {
@@ -166,6 +167,10 @@ class SACUpdate:
     """
 
     def __init__(self, model: SAC, seed: int) -> None:
+        if model.use_sde:
+            raise SpecError("sac: use_sde (gSDE exploration) is not supported by the learner")
+        if model.lr_schedule(1.0) != model.lr_schedule(0.0):
+            raise SpecError("sac: learning_rate must be a constant (no schedule)")
         self.model = model
         self.generator = th.Generator().manual_seed(seed)
         rate = model.lr_schedule(1)
