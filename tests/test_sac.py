@@ -7,12 +7,14 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.logger import configure
 
 from btbench import registry, suite
 from btbench.cli import main
 from btbench.errors import SpecError
-from btbench.sb3.learners import Replay
-from btbench.sb3.sac import SACController, _extend
+from btbench.sb3.learners import Replay, _SpacesEnv
+from btbench.sb3.sac import SAC_DEFAULTS, SACController, _extend
 from btbench.sb3.train import Budget, train
 from btbench.storage import complete_runs, read_manifest
 
@@ -73,7 +75,10 @@ def test_soft_value_matches_monte_carlo_returns_of_a_fixed_policy():
     assert np.all(np.abs(estimate - soft) < np.abs(estimate - plain))
 
 
-def test_gradient_steps_match_sb3_sac_train_on_the_same_minibatches():
+@pytest.mark.parametrize("ent_coef", ["auto_0.01", 0.1])
+def test_gradient_steps_match_sb3_sac_train_on_the_same_minibatches(ent_coef):
+    """Five steps of SACUpdate against stock SB3 (its own, unfused Adam) on the same
+    minibatches and action noise; a large learning rate so that differences would show."""
     rng = np.random.default_rng(1)
     obs_space = gym.spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
     act_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
@@ -85,36 +90,66 @@ def test_gradient_steps_match_sb3_sac_train_on_the_same_minibatches():
         rng.uniform(-1, 1, (n, 5)).astype(np.float32),
         (rng.random(n) < 0.1).astype(np.float32),
     )
-    sac = {"batch_size": 64, "learning_rate": 1e-2}  # a large rate: differences would show
-    ours, reference = (SACController(obs_space, act_space, sac, seed=3) for _ in range(2))
-    for controller in (ours, reference):
-        _extend(controller.buffer, rows)
+    sac = {"batch_size": 64, "learning_rate": 1e-2, "ent_coef": ent_coef}
+    ours = SACController(obs_space, act_space, sac, seed=3)
+    reference = SAC(
+        "MlpPolicy",
+        _SpacesEnv(obs_space, act_space),
+        learning_starts=0,
+        seed=3,
+        device="cpu",
+        **(SAC_DEFAULTS | sac),
+    )
+    reference.set_logger(configure(None, [""]))
+    assert all(
+        th.equal(v, reference.policy.state_dict()[k]) for k, v in ours.policy.state_dict().items()
+    )
+    for buffer in (ours.buffer, reference.replay_buffer):
+        _extend(buffer, rows)
     batches = [th.as_tensor(rng.integers(0, n, 64)) for _ in range(5)]
     ours.update.sample = lambda size: [a[batches[ours.update._steps]] for a in ours.update._arrays]
 
     def sb3_sample(size: int, env=None):
-        return reference.buffer._get_samples(batches[reference.model._n_updates].numpy())
+        index = batches[reference._n_updates].numpy()
+        return reference.replay_buffer._get_samples(index)
 
-    reference.buffer.sample = sb3_sample
+    reference.replay_buffer.sample = sb3_sample
     names = ("actor", "critic", "critic_target")
     start = {name: deepcopy(getattr(ours.model, name).state_dict()) for name in names}
     for step in range(5):
         th.manual_seed(step)  # the same action noise for both
         ours.update(1)
         th.manual_seed(step)
-        reference.model.train(gradient_steps=1, batch_size=64)
+        reference.train(gradient_steps=1, batch_size=64)
     for name in names:
         mine = getattr(ours.model, name).state_dict()
-        theirs = getattr(reference.model, name).state_dict()
+        theirs = getattr(reference, name).state_dict()
         for key, value in mine.items():
             assert not th.equal(value, start[name][key]), f"{name}.{key} did not train"
             th.testing.assert_close(value, theirs[key], rtol=1e-4, atol=1e-5)
-    th.testing.assert_close(ours.model.log_ent_coef, reference.model.log_ent_coef)
+    if ent_coef == "auto_0.01":
+        th.testing.assert_close(ours.model.log_ent_coef, reference.log_ent_coef)
+
+
+def test_minibatches_come_from_the_filled_part_of_a_wrapped_buffer():
+    controller = SACController(SPACE, SPACE, {"buffer_size": 8, "batch_size": 4096}, seed=0)
+    update = controller.update
+    obs = np.arange(5, dtype=np.float32).reshape(-1, 1)
+    _extend(controller.buffer, Replay(obs, obs, obs[:, 0], obs, np.zeros(5)))
+    assert set(update.sample(4096)[0][:, 0].tolist()) == {0, 1, 2, 3, 4}
+    more = np.arange(5, 12, dtype=np.float32).reshape(-1, 1)  # wraps: 12 rows into 8 slots
+    _extend(controller.buffer, Replay(more, more, more[:, 0], more, np.zeros(7)))
+    assert set(update.sample(4096)[0][:, 0].tolist()) == set(range(4, 12))
 
 
 @pytest.mark.parametrize(
     ("setting", "message"),
-    [({"use_sde": True}, "use_sde"), ({"learning_rate": lambda left: 1e-3 * left}, "constant")],
+    [
+        ({"use_sde": True}, "use_sde"),
+        ({"learning_rate": lambda left: 1e-3 * left}, "constant"),
+        ({"target_update_interval": 2}, "target_update_interval"),
+        ({"policy_kwargs": {"share_features_extractor": True}}, "share_features_extractor"),
+    ],
 )
 def test_settings_the_update_does_not_cover_are_rejected(setting, message):
     with pytest.raises(SpecError, match=message):

@@ -167,10 +167,7 @@ class SACUpdate:
     """
 
     def __init__(self, model: SAC, seed: int) -> None:
-        if model.use_sde:
-            raise SpecError("sac: use_sde (gSDE exploration) is not supported by the learner")
-        if model.lr_schedule(1.0) != model.lr_schedule(0.0):
-            raise SpecError("sac: learning_rate must be a constant (no schedule)")
+        _check_covered(model)
         self.model = model
         self.generator = th.Generator().manual_seed(seed)
         rate = model.lr_schedule(1)
@@ -185,7 +182,7 @@ class SACUpdate:
         self._critic_params = list(critic.parameters())
         self._actor_params = list(model.actor.parameters())
         self._target_params = list(model.critic_target.parameters())
-        buffer = model.replay_buffer
+        self._buffer = buffer = model.replay_buffer
         self._arrays = [
             th.from_numpy(a[:, 0])
             for a in (
@@ -198,6 +195,8 @@ class SACUpdate:
         ]
 
     def sample(self, batch_size: int) -> list[th.Tensor]:
+        if self.model.replay_buffer is not self._buffer:
+            raise RuntimeError("SACUpdate samples views of the buffer it was built on")
         index = th.randint(self.model.replay_buffer.size(), (batch_size,), generator=self.generator)
         return [a[index] for a in self._arrays]
 
@@ -239,12 +238,14 @@ class SACUpdate:
             critic_loss.backward()
             _adam_step(critic.optimizer)
             _requires_grad(self._critic_params, False)  # the actor's loss needs no critic grads
-            actor_loss = (ent_coef * log_prob - _min_q(model.critic(obs, actions_pi))).mean()
-            if actor_loss.requires_grad:  # not when a test holds the policy fixed
-                _zero_grad(self._actor_params)
-                actor_loss.backward()
-                _adam_step(model.actor.optimizer)
-            _requires_grad(self._critic_params, True)
+            try:
+                actor_loss = (ent_coef * log_prob - _min_q(model.critic(obs, actions_pi))).mean()
+                if actor_loss.requires_grad:  # False only where the actor is held fixed
+                    _zero_grad(self._actor_params)
+                    actor_loss.backward()
+                    _adam_step(model.actor.optimizer)
+            finally:
+                _requires_grad(self._critic_params, True)
             self._steps += 1
             if self._steps % model.target_update_interval == 0:
                 with th.no_grad():
@@ -252,17 +253,44 @@ class SACUpdate:
         model._n_updates += gradient_steps
 
 
+def _check_covered(model: SAC) -> None:
+    """SpecError for a SAC setting whose update `SACUpdate` does not implement."""
+    rates = {model.lr_schedule(left) for left in (1.0, 0.5, 0.0)}
+    space = model.observation_space
+    uncovered = {
+        "use_sde (gSDE exploration)": model.use_sde,
+        "a learning_rate schedule (it must be a constant)": len(rates) > 1,
+        "target_update_interval other than 1": model.target_update_interval != 1,
+        "n_steps other than 1 (n-step returns)": getattr(model, "n_steps", 1) != 1,
+        "a replay_buffer_class": type(model.replay_buffer) is not ReplayBuffer,
+        "optimize_memory_usage": model.replay_buffer.optimize_memory_usage,
+        "share_features_extractor": model.policy.share_features_extractor,
+        "batch normalisation": bool(model.batch_norm_stats),
+        "observations other than a flat float32 box": not (
+            isinstance(space, gym.spaces.Box)
+            and len(space.shape) == 1
+            and space.dtype == np.float32
+        ),
+    }
+    for what, present in uncovered.items():
+        if present:
+            raise SpecError(f"sac: the learner does not support {what}")
+
+
 def _adam_step(optimizer: th.optim.Adam) -> None:
     """`optimizer.step()` of a fused Adam with one parameter group, without its Python: the
     first step builds the state, later ones call the fused kernel on it directly."""
     cache = getattr(optimizer, "_btbench_fused", None)
+    if cache and cache[-1] is not optimizer.param_groups[0]:  # a load_state_dict since
+        cache = None
     if cache is None or cache is False:
         optimizer.step()
         if cache is False:
             return
         group = optimizer.param_groups[0]
         plain = len(optimizer.param_groups) == 1 and group["fused"] and not group["amsgrad"]
-        if not plain or group["maximize"] or group["differentiable"]:
+        special = group["maximize"] or group["differentiable"] or group["decoupled_weight_decay"]
+        if not plain or special:
             optimizer._btbench_fused = False  # not the case the direct call covers
             return
         params = group["params"]
