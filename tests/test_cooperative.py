@@ -9,7 +9,6 @@ import torch as th
 from stable_baselines3 import SAC
 
 from btbench.sb3.cooperative import BlendedCritic, make_cooperative
-from btbench.sb3.learners import Replay
 from btbench.sb3.sac import SACController, _extend
 from btbench.tasks.pushbox import ENV_ID
 
@@ -93,18 +92,11 @@ def test_eta_outside_the_unit_interval_is_rejected():
         make_cooperative(own, other.policy.critic, eta=1.5)
 
 
-def controllers_with_data(seeds: tuple[int, ...]) -> list[SACController]:
+def controllers_with_data(random_replay, seeds: tuple[int, ...]) -> list[SACController]:
     env = gym.make(ENV_ID)
     rng = np.random.default_rng(0)
     n = 1024
-    dim = env.observation_space.shape[0]
-    rows = Replay(
-        rng.uniform(-1, 1, (n, dim)).astype(np.float32),
-        rng.uniform(-1, 1, (n, 2)).astype(np.float32),
-        rng.normal(size=n).astype(np.float32),
-        rng.uniform(-1, 1, (n, dim)).astype(np.float32),
-        np.zeros(n, np.float32),
-    )
+    rows = random_replay(rng, n, obs_dim=env.observation_space.shape[0])
     out = []
     for seed in seeds:
         spaces = (env.observation_space, env.action_space)
@@ -114,10 +106,10 @@ def controllers_with_data(seeds: tuple[int, ...]) -> list[SACController]:
     return out
 
 
-def test_the_training_update_keeps_the_next_critic_and_is_sac_at_eta_one():
+def test_the_training_update_keeps_the_next_critic_and_is_sac_at_eta_one(random_replay):
     """Through the update the runner uses (SACUpdate): the next critic stays as it was, and
     eta = 1 trains bit for bit as the plain controller does."""
-    blended, plain, other = controllers_with_data((0, 0, 1))
+    blended, plain, other = controllers_with_data(random_replay, (0, 0, 1))
     next_before = deepcopy(other.policy.critic.state_dict())
     make_cooperative(blended.model, other.policy.critic, eta=1.0)
     for controller in (blended, plain):
@@ -127,7 +119,7 @@ def test_the_training_update_keeps_the_next_critic_and_is_sac_at_eta_one():
     for name in ("actor", "critic", "critic_target"):
         mine, theirs = (getattr(c.model.policy, name).state_dict() for c in (blended, plain))
         assert all(th.equal(mine[k], theirs[k]) for k in mine)
-    cooperative, alone = controllers_with_data((0, 0))
+    cooperative, alone = controllers_with_data(random_replay, (0, 0))
     make_cooperative(cooperative.model, other.policy.critic, eta=0.5)
     for controller in (cooperative, alone):
         th.manual_seed(0)

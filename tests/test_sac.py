@@ -76,20 +76,14 @@ def test_soft_value_matches_monte_carlo_returns_of_a_fixed_policy():
 
 
 @pytest.mark.parametrize("ent_coef", ["auto_0.01", 0.1])
-def test_gradient_steps_match_sb3_sac_train_on_the_same_minibatches(ent_coef):
+def test_gradient_steps_match_sb3_sac_train_on_the_same_minibatches(ent_coef, random_replay):
     """Five steps of SACUpdate against stock SB3 (its own, unfused Adam) on the same
     minibatches and action noise; a large learning rate so that differences would show."""
     rng = np.random.default_rng(1)
     obs_space = gym.spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
     act_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
     n = 512
-    rows = Replay(
-        rng.uniform(-1, 1, (n, 5)).astype(np.float32),
-        rng.uniform(-1, 1, (n, 2)).astype(np.float32),
-        rng.normal(size=n).astype(np.float32),
-        rng.uniform(-1, 1, (n, 5)).astype(np.float32),
-        (rng.random(n) < 0.1).astype(np.float32),
-    )
+    rows = random_replay(rng, n, obs_dim=5, done_rate=0.1)
     sac = {"batch_size": 64, "learning_rate": 1e-2, "ent_coef": ent_coef}
     ours = SACController(obs_space, act_space, sac, seed=3)
     reference = SAC(

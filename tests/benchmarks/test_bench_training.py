@@ -15,7 +15,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
 
 from btbench import registry
-from btbench.sb3.learners import Replay, _SpacesEnv
+from btbench.sb3.learners import _SpacesEnv
 from btbench.sb3.sac import SAC_DEFAULTS, SACController, _extend
 from btbench.sb3.train import Budget, train
 
@@ -61,19 +61,12 @@ def test_training_env_steps_per_second_ppo_and_sac(benchmark):
     assert all(rate > 0 for rate in rates.values())
 
 
-def test_sac_gradient_step_sb3_train_against_sac_update(benchmark):
+def test_sac_gradient_step_sb3_train_against_sac_update(benchmark, random_replay):
     th.set_num_threads(1)
     obs_space = gym.spaces.Box(-1.0, 1.0, (8,), dtype=np.float32)  # push-box's sizes
     act_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
     rng = np.random.default_rng(0)
-    n = 20_000
-    rows = Replay(
-        rng.uniform(-1, 1, (n, 8)).astype(np.float32),
-        rng.uniform(-1, 1, (n, 2)).astype(np.float32),
-        rng.normal(size=n).astype(np.float32),
-        rng.uniform(-1, 1, (n, 8)).astype(np.float32),
-        (rng.random(n) < 0.01).astype(np.float32),
-    )
+    rows = random_replay(rng, 20_000, obs_dim=8, done_rate=0.01)
     ours = SACController(obs_space, act_space, {}, seed=0)
     stock = SAC(
         "MlpPolicy",
