@@ -274,14 +274,16 @@ def _training_figure(task: str, runs: list[Run], configs: list[str], path: Path)
 
 def _vf_figure(task: str, vf: pd.DataFrame, path: Path) -> Path:
     """Figure 10: value-function distance to single over training, 95% CI band."""
-    fig, ax = plt.subplots(figsize=(5.5, 3.4))
-    for config, part in vf.groupby("configuration", sort=False):
+    groups = list(vf.groupby("configuration", sort=False))
+    colours = plt.get_cmap("tab10" if len(groups) <= 10 else "tab20").colors  # one per line
+    fig, ax = plt.subplots(figsize=(7.5, 3.4))
+    for (config, part), colour in zip(groups, colours * 2, strict=False):
         mean = part.groupby("step")[["mean", "low", "high"]].mean()
-        ax.plot(mean.index, mean["mean"], label=config)
-        ax.fill_between(mean.index, mean["low"], mean["high"], alpha=0.25)
+        ax.plot(mean.index, mean["mean"], label=config, color=colour)
+        ax.fill_between(mean.index, mean["low"], mean["high"], alpha=0.25, color=colour)
     ax.set_xlabel("env steps")
     ax.set_ylabel("mean abs(V - V_single)")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))  # off the curves
     ax.set_title(f"{task}: value-function distance to single", fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
