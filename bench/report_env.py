@@ -4,6 +4,7 @@ Figures 6 (scene), 8-9 (training reward per sub-behaviour) and 10 (value-functio
 from __future__ import annotations
 
 import functools
+import itertools
 import os
 import subprocess
 import sys
@@ -277,7 +278,7 @@ def _vf_figure(task: str, vf: pd.DataFrame, path: Path) -> Path:
     groups = list(vf.groupby("configuration", sort=False))
     colours = plt.get_cmap("tab10" if len(groups) <= 10 else "tab20").colors  # one per line
     fig, ax = plt.subplots(figsize=(7.5, 3.4))
-    for (config, part), colour in zip(groups, colours * 2, strict=False):
+    for (config, part), colour in zip(groups, itertools.cycle(colours)):
         mean = part.groupby("step")[["mean", "low", "high"]].mean()
         ax.plot(mean.index, mean["mean"], label=config, color=colour)
         ax.fill_between(mean.index, mean["low"], mean["high"], alpha=0.25, color=colour)
