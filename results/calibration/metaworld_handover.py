@@ -101,19 +101,23 @@ def main() -> None:
         "| enter Push % | of those cross back % | success % | median closest approach m |"
     )
     print("|---|---|---|---|---|---|---|")
+    truths = {}  # given names -> the given's return from the expert's entries (one rollout each)
     for run in args.runs:
         config = json.loads((run / "manifest.json").read_text())["config"]
         reach = SAC.load(run / "models" / "reach.zip", device="cpu")
         critic = PPO.load(run / "models" / "push.zip", device="cpu")
-        push = task.given(config["given"])[PUSH]
+        given = tuple(config["given"])
+        push = task.given(given)[PUSH]
         with torch.no_grad():
             v = critic.policy.predict_values(torch.as_tensor(entries)).numpy().ravel()
-        reached, _, _, _, _, truth = rollout(task, expert[REACH].act, push.act, n)
+        if given not in truths:
+            reached, _, _, _, _, ret = rollout(task, expert[REACH].act, push.act, n)
+            truths[given] = ret[reached].mean()
         entered, back, success, closest, _, _ = rollout(task, _deterministic(reach), push.act, n)
         crossed_back = 100 * back[entered].mean() if entered.any() else 0.0
         print(
             f"| {config['configuration']} seed {config['seed']} | {v.mean():.3f} | "
-            f"{truth[reached].mean():.3f} | "
+            f"{truths[given]:.3f} | "
             f"{100 * entered.mean():.0f} | {crossed_back:.0f} | "
             f"{100 * success.mean():.0f} | {np.median(closest):.3f} |"
         )
