@@ -1,16 +1,18 @@
-"""Hand-overs to a given controller on metaworld-push: where evaluation episodes stall.
+"""Hand-overs to a given controller on a two-region Meta-World task (push, drawer-open): where
+evaluation episodes stall.
 
     python results/calibration/metaworld_handover.py RUN_DIR [RUN_DIR ...] [--episodes N]
 
-Each RUN_DIR is a finished `metaworld-push` run with a given Push controller (Local / VF +
-Scripted or + Degraded; its `models/reach.zip` and `models/push.zip` are read). For each run it
-replays the composed policy deterministically on the evaluation layouts and prints the share of
-episodes that enter Push, the share of those that cross back into Reach, the success rate and
-the median closest approach of the tool centre to the puck; and, at the states where the
-scripted expert itself enters Push (the expert in both regions), the given critic's value (what
-vf-chained's Reach is paid for a hand-over there) beside the run's given controller's discounted
-Push-region return from them (Monte Carlo, the Table I pattern: step cost + progress, +1 on
-success, -1 on a backward crossing).
+Each RUN_DIR is a finished run of one task (`metaworld-push` or `metaworld-drawer-open`) with a
+given controller in its last region, called Push below (Local / VF + Scripted or + Degraded; its
+`models/reach.zip` and the last region's critic, `models/push.zip` or `models/pull.zip`, are
+read). For each run it replays the composed policy deterministically on the evaluation layouts
+and prints the share of episodes that enter Push, the share of those that cross back into Reach,
+the success rate and the median closest approach of the tool centre to the object; and, at the
+states where the scripted expert itself enters Push (the expert in both regions), the given
+critic's value (what vf-chained's Reach is paid for a hand-over there) beside the run's given
+controller's discounted Push-region return from them (Monte Carlo, the Table I pattern: step
+cost + progress, +1 on success, -1 on a backward crossing).
 """
 
 from __future__ import annotations
@@ -61,7 +63,7 @@ def rollout(task, act_reach, act_push, n: int):
         obs = core.observe()
         crossed_back = ~done & entered & (task.region_of(obs) == REACH)
         reward = (
-            task.region_rewards["push"](info)
+            task.region_rewards[task.region_order[PUSH]](info)
             + task.success_reward * info["is_success"]
             + task.failure_reward * crossed_back
         )
@@ -85,27 +87,34 @@ def main() -> None:
     args = parser.parse_args()
     warnings.filterwarnings("ignore", message=".*Constant.*")
     torch.set_num_threads(1)
-    task = registry.task("metaworld-push")
+    names = {json.loads((run / "manifest.json").read_text())["config"]["task"] for run in args.runs}
+    if len(names) != 1:
+        parser.error(f"the runs are of several tasks ({', '.join(sorted(names))}); give one task's")
+    task = registry.task(names.pop())
+    if len(task.region_order) != 2:
+        parser.error(f"{task.name} has {len(task.region_order)} regions; this script reads two")
+    last = task.region_order[PUSH]
+    env_name = task.env_kwargs["env_name"]
     n = args.episodes
-    expert = task.given(("scripted-reach", "scripted-push"))
+    expert = task.given(("scripted-reach", f"scripted-{last}"))
     entered, _, _, _, entry_obs, ret = rollout(task, expert[REACH].act, expert[PUSH].act, n)
     entries = entry_obs[entered]
     print(
-        f"metaworld-push, threshold {threshold('push-v3')} m, {n} evaluation layouts; "
-        f"the expert in both regions enters Push on {entered.sum()}, and its discounted "
-        f"Push return from there is {ret[entered].mean():.3f} [{ret[entered].min():.3f}, "
+        f"{task.name}, threshold {threshold(env_name)} m, {n} evaluation layouts; "
+        f"the expert in both regions enters {last!r} on {entered.sum()}, and its discounted "
+        f"{last!r} return from there is {ret[entered].mean():.3f} [{ret[entered].min():.3f}, "
         f"{ret[entered].max():.3f}]"
     )
     print(
         "| run | V_given at the expert's entries | the given's return from there "
-        "| enter Push % | of those cross back % | success % | median closest approach m |"
+        f"| enter {last!r} % | of those cross back % | success % | median closest approach m |"
     )
     print("|---|---|---|---|---|---|---|")
     truths = {}  # given names -> the given's return from the expert's entries (one rollout each)
     for run in args.runs:
         config = json.loads((run / "manifest.json").read_text())["config"]
         reach = SAC.load(run / "models" / "reach.zip", device="cpu")
-        critic = PPO.load(run / "models" / "push.zip", device="cpu")
+        critic = PPO.load(run / "models" / f"{last}.zip", device="cpu")
         given = tuple(config["given"])
         push = task.given(given)[PUSH]
         with torch.no_grad():
