@@ -1,7 +1,9 @@
 """Meta-World throughput (opt-in): python -m pytest tests/benchmarks/test_bench_metaworld.py
 -m benchmark --benchmark-enable -s. Prints, in one run, raw metaworld env steps/s against the
 adapter's (MetaWorldEnv, and MetaWorldBatch as the training stream uses it) on the same actions
-and episode lengths (best of 3 interleaved rounds), and the training throughput at the
+and episode lengths (7 rounds, each timing all three paths in a rotated order: the best rate
+of each, and the overhead as the median over rounds of each round's own ratio to raw, which a
+drift of the machine's speed between rounds does not bias), and the training throughput at the
 `metaworld` suite's nightly settings."""
 
 import time
@@ -19,7 +21,7 @@ pytestmark = pytest.mark.benchmark
 ENV = "push-v3"
 STEPS = 4_000
 BATCH = 8
-ROUNDS = 3
+ROUNDS = 7
 
 
 def _actions(n: int) -> np.ndarray:
@@ -68,16 +70,23 @@ def test_adapter_overhead_against_raw_metaworld(benchmark):
         "MetaWorldEnv": _env_rate,
         f"MetaWorldBatch x{BATCH}": _batch_rate,
     }
-    rates = dict.fromkeys(paths, 0.0)
-    for _ in range(ROUNDS):  # interleaved rounds, best of each: steadier than one pass
-        for name, rate in paths.items():
-            rates[name] = max(rates[name], rate(actions))
-    raw = rates["raw metaworld env"]
-    for name, rate in rates.items():
-        print(f"{name:>22}: {rate:7.0f} env steps/s ({100 * (1 - rate / raw):+5.1f}% overhead)")
-    benchmark.extra_info.update(rates)
+    names = list(paths)
+    rounds = {name: [] for name in names}
+    for k in range(ROUNDS):
+        for name in names[k % 3 :] + names[: k % 3]:  # rotated: no path always runs first
+            rounds[name].append(paths[name](actions))
+    raw = np.array(rounds[names[0]])
+    for name in names:
+        rates = np.array(rounds[name])
+        overhead = 100 * np.median(1 - rates / raw)  # paired within each round
+        print(
+            f"{name:>22}: best {rates.max():6.0f} env steps/s, median {np.median(rates):6.0f}; "
+            f"overhead {overhead:+5.1f}% (median of the rounds' ratios)"
+        )
+        benchmark.extra_info[f"{name} best"] = float(rates.max())
+        benchmark.extra_info[f"{name} overhead %"] = float(overhead)
     benchmark.pedantic(lambda: None, rounds=1, iterations=1)
-    assert all(rate > 0 for rate in rates.values())
+    assert all(min(r) > 0 for r in rounds.values())
 
 
 @pytest.mark.parametrize("method", ["local", "single"])
