@@ -87,7 +87,8 @@ def main() -> None:
     args = parser.parse_args()
     warnings.filterwarnings("ignore", message=".*Constant.*")
     torch.set_num_threads(1)
-    names = {json.loads((run / "manifest.json").read_text())["config"]["task"] for run in args.runs}
+    configs = {run: json.loads((run / "manifest.json").read_text())["config"] for run in args.runs}
+    names = {config["task"] for config in configs.values()}
     if len(names) != 1:
         parser.error(f"the runs are of several tasks ({', '.join(sorted(names))}); give one task's")
     task = registry.task(names.pop())
@@ -111,8 +112,7 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|")
     truths = {}  # given names -> the given's return from the expert's entries (one rollout each)
-    for run in args.runs:
-        config = json.loads((run / "manifest.json").read_text())["config"]
+    for run, config in configs.items():
         reach = SAC.load(run / "models" / "reach.zip", device="cpu")
         critic = PPO.load(run / "models" / f"{last}.zip", device="cpu")
         given = tuple(config["given"])

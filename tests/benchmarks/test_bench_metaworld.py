@@ -73,7 +73,8 @@ def test_adapter_overhead_against_raw_metaworld(benchmark):
     names = list(paths)
     rounds = {name: [] for name in names}
     for k in range(ROUNDS):
-        for name in names[k % 3 :] + names[: k % 3]:  # rotated: no path always runs first
+        turn = k % len(names)
+        for name in names[turn:] + names[:turn]:  # rotated: no path always runs first
             rounds[name].append(paths[name](actions))
     raw = np.array(rounds[names[0]])
     for name in names:
