@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -38,16 +39,29 @@ def _list(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     loaded = suite.load(args.suite)
-    out = Path(args.out) if args.out else DEFAULT_RESULTS / loaded.name
+    out = Path(args.out) if args.out else DEFAULT_RESULTS / suite.slug(loaded.name)
     t0 = time.perf_counter()
-    results = runner.run_suite(loaded, out, tier=args.tier, workers=args.workers)
+    try:
+        results = runner.run_suite(
+            loaded,
+            out,
+            tier=args.tier,
+            workers=args.workers,
+            rerun_stale=args.rerun_stale,
+            save_models=args.save_models,
+        )
+    except runner.SweepInterrupted as stopped:
+        print(f"btbench: {stopped}", file=sys.stderr)
+        return 128 + stopped.signum
     seconds = time.perf_counter() - t0
     done = sum(r.status == "complete" for r in results)
     skipped = sum(r.status == "skipped" for r in results)
+    claimed = sum(r.status == "claimed" for r in results)
     failed = [r for r in results if r.status == "failed"]
+    elsewhere = f"{claimed} being run by another process, " if claimed else ""
     print(
         f"{loaded.name} [{args.tier}]: {len(results)} runs: {done} completed now, "
-        f"{skipped} already complete, {len(failed)} failed; {seconds:.1f} s -> {out}"
+        f"{skipped} already complete, {elsewhere}{len(failed)} failed; {seconds:.1f} s -> {out}"
     )
     for r in failed:
         print(f"failed: {r.cell.path}: {r.error}", file=sys.stderr)
@@ -61,6 +75,16 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
+    return value
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="btbench", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -69,7 +93,19 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("suite")
     run.add_argument("--tier", default="smoke", choices=suite.TIERS)
     run.add_argument("--out", help=f"sweep folder (default {DEFAULT_RESULTS}/SUITE); reruns resume")
-    run.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPUs)")
+    run.add_argument(
+        "--workers", type=_positive, default=None, help="parallel runs (default: CPUs)"
+    )
+    run.add_argument(
+        "--rerun-stale",
+        action="store_true",
+        help="redo finished runs whose settings differ from the suite's (default: refuse)",
+    )
+    run.add_argument(
+        "--save-models",
+        action="store_true",
+        help="also save each run's trained models under RUN/models/ (large; nothing reads them)",
+    )
     run.set_defaults(func=_run)
     rep = sub.add_parser("report", help="tables and figures from finished runs")
     rep.add_argument("run_dir", nargs="+", help="sweep folders; several join one report")
@@ -83,8 +119,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except BtbenchError as exc:
-        print(f"btbench: error: {exc}", file=sys.stderr)
+        print(f"btbench: error: {_one_line(str(exc))}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # e.g. `btbench list | head`: the reader left, nothing is wrong
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.splitlines())
 
 
 if __name__ == "__main__":

@@ -90,6 +90,11 @@ def make_params(method: type[Method] | Method, raw: Mapping[str, Any] | None) ->
     hints = typing.get_type_hints(cls)
     for key, value in raw.items():
         expected = hints[key]
+        if expected in (int, float) and isinstance(value, bool):
+            raise ParameterError(
+                f"method {method.name!r}: parameter {key!r} must be {expected.__name__}, "
+                f"got {value!r}"
+            )
         if expected is float and isinstance(value, int) and not isinstance(value, bool):
             raw[key] = float(value)
         elif expected in (int, float, str, bool) and not isinstance(value, expected):

@@ -1,7 +1,7 @@
 """Value-function heatmaps of grid runs, like the paper's Figure 1 (b-d) and Figure 2 (a-b).
 
 Everything is drawn from a run's `values.parquet` (row, col, layer, region, value columns), so a
-report needs only stored results.
+report needs only stored results. Names from those results are drawn as plain text (`escape.mpl`).
 """
 
 from __future__ import annotations
@@ -15,11 +15,25 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from btbench import safe_write  # noqa: E402
+from btbench.escape import mpl  # noqa: E402
+
 GRID_COLUMNS = {"row", "col", "layer"}
+# The columns of `values.parquet` every figure reads, with their kinds (see `report_input`).
+VALUE_COLUMNS = {"region": "any", "v_config": "number", "v_star": "number"}
+# A damaged table must not ask for a giant picture: at most this many cells a side, and layers.
+MAX_CANVAS, MAX_LAYERS = 256, 16
 
 
 def is_grid(values: pd.DataFrame) -> bool:
-    return set(values.columns) >= GRID_COLUMNS
+    """Whether `values` holds grid states: integer row, col and layer, within those bounds."""
+    if not set(values.columns) >= GRID_COLUMNS or values.empty:
+        return False
+    cells = values[sorted(GRID_COLUMNS)]
+    if not all(pd.api.types.is_integer_dtype(cells[c]) for c in cells):
+        return False
+    bounds = {"row": MAX_CANVAS, "col": MAX_CANVAS, "layer": MAX_LAYERS}
+    return all(cells[c].min() >= 0 and cells[c].max() < top for c, top in bounds.items())
 
 
 def _canvas(values: pd.DataFrame) -> tuple[int, int]:
@@ -60,8 +74,8 @@ def _finish(ax: plt.Axes, values: pd.DataFrame, title: str) -> None:
     if "mark" in values:
         marks = values[values["mark"] != ""].drop_duplicates(["row", "col"])
         for r, c, m in marks[["row", "col", "mark"]].itertuples(index=False):
-            ax.text(c, r, m, ha="center", va="center", fontsize=9, weight="bold", color="red")
-    ax.set_title(title, fontsize=8)
+            ax.text(c, r, mpl(m), ha="center", va="center", fontsize=9, weight="bold", color="red")
+    ax.set_title(mpl(title), fontsize=8)
     ax.set_xticks([])
     ax.set_yticks([])
 
@@ -78,7 +92,7 @@ def task_heatmaps(runs: dict[str, pd.DataFrame], title: str, path: Path) -> Path
         for j, (name, values, column) in enumerate(columns):
             label = name if len(layers) == 1 else f"{name}, layer {layer}"
             draw(axes[i, j], values, column, layer=layer, title=label)
-    fig.suptitle(title, fontsize=9)
+    fig.suptitle(mpl(title), fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -117,7 +131,4 @@ def figure2(chained_a: pd.DataFrame, chained_b: pd.DataFrame, path: Path) -> Pat
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=150)
-    plt.close(fig)
-    return path
+    return safe_write.save_figure(fig, path, dpi=150)

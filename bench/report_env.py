@@ -3,11 +3,12 @@ Figures 6 (scene), 8-9 (training reward per sub-behaviour) and 10 (value-functio
 
 from __future__ import annotations
 
-import functools
 import itertools
 import os
 import subprocess
 import sys
+import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,8 +19,22 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from btbench import safe_write  # noqa: E402
+from btbench.escape import markdown, mpl  # noqa: E402
 from btbench.metrics import bootstrap_ci, iqm, probe_distance  # noqa: E402
 from btbench.suite import slug  # noqa: E402
+
+# The tables (and their columns' kinds) a learned run must have to be reported.
+TABLES = {
+    "episodes": {
+        "success": "bool",
+        "failure": "bool",
+        "accumulated_reward": "number",
+        "length": "number",
+    },
+    "curves": {"step": "number", "stage": "any", "region": "any", "return": "number"},
+    "probes": {"step": "number", "values": "arrays"},
+}
 
 
 @dataclass(frozen=True)
@@ -28,9 +43,10 @@ class Run:
     method: str
     given: tuple[str, ...]
     seed: int
-    folder: Path
+    tables: Mapping[str, pd.DataFrame] = field(repr=False, compare=False)  # read by the report
     algorithm: str = "ppo"
     params: dict = field(default_factory=dict)
+    tier: str = ""
 
     @property
     def is_reference(self) -> bool:
@@ -38,13 +54,8 @@ class Run:
         return self.method == "single" and not self.given
 
     def table(self, name: str) -> pd.DataFrame:
-        """A table of the run, read once per report (callers must not modify it)."""
-        return _read(str(self.folder / f"{name}.parquet"))
-
-
-@functools.lru_cache(maxsize=256)
-def _read(path: str) -> pd.DataFrame:
-    return pd.read_parquet(path)
+        """A table of the run, as the report read it (callers must not modify it)."""
+        return self.tables[name]
 
 
 def _pm(values: pd.Series) -> str:
@@ -53,13 +64,13 @@ def _pm(values: pd.Series) -> str:
     return f"{values.mean():.2f} ± {values.std(ddof=0):.2f}"
 
 
-def _reference(runs: list[Run]) -> dict[tuple[str, int], np.ndarray]:
-    """Final probe values of the monolithic policy (pi_E) per algorithm and seed."""
+def _reference(runs: list[Run]) -> dict[tuple[str, str, int], np.ndarray]:
+    """Final probe values of the monolithic policy (pi_E) per algorithm, tier and seed."""
     out = {}
     for run in runs:
         if run.is_reference:
             probes = run.table("probes")
-            out[run.algorithm, run.seed] = np.asarray(probes["values"].iloc[-1])
+            out[run.algorithm, run.tier, run.seed] = np.asarray(probes["values"].iloc[-1])
     return out
 
 
@@ -68,7 +79,7 @@ def distances(runs: list[Run], layouts: int) -> pd.DataFrame:
     reference = _reference(runs)
     rows = []
     for run in runs:
-        key = (run.algorithm, run.seed)
+        key = (run.algorithm, run.tier, run.seed)
         if key not in reference or run.is_reference:
             continue
         for step, values in run.table("probes")[["step", "values"]].itertuples(index=False):
@@ -91,11 +102,10 @@ def section(
 ) -> tuple[list[str], list[Path]]:
     """Markdown lines of the task's Table II (with the published row under each configuration
     whose name starts with a key of `paper`) and the figures drawn for it."""
-    _read.cache_clear()  # a rerun may have rewritten a run folder since the last report
     configs = list(dict.fromkeys(r.configuration for r in runs))
     vf = distances(runs, layouts)
     final_vf = vf.sort_values("step").groupby(["configuration", "seed"]).last().reset_index()
-    exits = "better_exit" in runs[0].table("episodes")
+    exits = all({"exit", "better_exit"} <= set(r.table("episodes").columns) for r in runs)
     lines = [
         "| configuration | success rate % [95% CI] | IQM success % | accumulated reward | "
         "success duration | failure duration | VF distance to single [95% CI] | "
@@ -115,7 +125,8 @@ def section(
         else:
             vf_text = "n/a"
         lines.append(
-            f"| {config} | {per_seed.mean():.2f} [{lo:.2f}, {hi:.2f}] | {iqm(per_seed):.2f} "
+            f"| {markdown(config)} | {per_seed.mean():.2f} [{lo:.2f}, {hi:.2f}] "
+            f"| {iqm(per_seed):.2f} "
             f"| {_pm(episodes['accumulated_reward'])} "
             f"| {_pm(episodes[episodes['success']]['length'])} "
             f"| {_pm(episodes[episodes['failure']]['length'])} | {vf_text} "
@@ -183,22 +194,26 @@ def _per_seed(runs: list[Run]) -> dict[str, np.ndarray]:
 
 def eta_sensitivity(task: str, runs: list[Run], path: Path) -> tuple[list[str], Path | None]:
     """Cooperative-critic's success rate and accumulated reward against eta (means over seeds
-    with 95% CIs), local and vf-chained of the same algorithm as reference lines."""
-    swept = [r for r in runs if r.method == "cooperative-critic" and "eta" in r.params]
+    with 95% CIs), local and vf-chained of the same algorithm (and tier) as reference lines."""
+    swept = [r for r in runs if r.method == "cooperative-critic" and _is_eta(r.params.get("eta"))]
     etas = sorted({r.params["eta"] for r in swept})
     if len(etas) < 2:
         return [], None
-    algorithms = sorted({r.algorithm for r in swept})
+    groups = sorted({(r.algorithm, r.tier) for r in swept})
+    several_tiers = len({tier for _, tier in groups}) > 1
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
     lines = ["Cooperative-critic against eta (mean over seeds [95% CI]):", ""]
-    for algorithm in algorithms:
+    for algorithm, tier in groups:
+        which = f", tier {tier}" if several_tiers else ""
+        same = [r for r in runs if r.algorithm == algorithm and r.tier == tier]
         points = []
         for eta in etas:
-            chosen = [r for r in swept if r.algorithm == algorithm and r.params["eta"] == eta]
+            key = (algorithm, tier, eta)
+            chosen = [r for r in swept if (r.algorithm, r.tier, r.params["eta"]) == key]
             if chosen:
                 points.append((eta, _per_seed(chosen)))
         lines.append(
-            f"- {algorithm.upper()}: "
+            f"- {markdown(algorithm.upper() + which)}: "
             + "; ".join(
                 f"eta={eta:g}: success {_ci_text(v['success'])} %, reward {_ci_text(v['reward'])}"
                 for eta, v in points
@@ -214,28 +229,28 @@ def eta_sensitivity(task: str, runs: list[Run], path: Path) -> tuple[list[str], 
                 yerr=[mean - cis[:, 0], cis[:, 1] - mean],
                 marker="o",
                 capsize=3,
-                label=f"cooperative-critic ({algorithm})",
+                label=mpl(f"cooperative-critic ({algorithm}{which})"),
             )
             for method, style in (("local", ":"), ("vf-chained", "--")):
-                ref = [
-                    r
-                    for r in runs
-                    if r.method == method and r.algorithm == algorithm and not r.given
-                ]
+                ref = [r for r in same if r.method == method and not r.given]
                 if ref:
                     axes[k].axhline(
                         _per_seed(ref)[key].mean(),
                         linestyle=style,
                         color="gray",
-                        label=f"{method} ({algorithm})",
+                        label=mpl(f"{method} ({algorithm}{which})"),
                     )
     for ax, label in zip(axes, ("success rate %", "accumulated reward"), strict=True):
         ax.set_xlabel("eta (weight of the own critic)")
         ax.set_ylabel(label)
     axes[0].legend(fontsize=6)
-    fig.suptitle(f"{task}: cooperative-critic eta sensitivity")
+    fig.suptitle(mpl(f"{task}: cooperative-critic eta sensitivity"))
     fig.tight_layout()
     return lines + [""], _save(fig, path)
+
+
+def _is_eta(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and np.isfinite(value)
 
 
 def _binned(frame: pd.DataFrame, x: str, y: str, bins: int = 30) -> tuple[np.ndarray, np.ndarray]:
@@ -261,14 +276,14 @@ def _training_figure(task: str, runs: list[Run], configs: list[str], path: Path)
         )
         for (stage, region), part in curves.groupby(["stage", "region"]):
             xs, ys = _binned(part, "step", "return")
-            ax.plot(xs, ys, label=f"{region} (stage {stage})")
-        ax.set_title(config, fontsize=8)
+            ax.plot(xs, ys, label=mpl(f"{region} (stage {stage})"))
+        ax.set_title(mpl(config), fontsize=8)
         ax.set_xlabel("env steps", fontsize=7)
         ax.set_ylabel("episode reward", fontsize=7)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=6)
         ax.tick_params(labelsize=6)
-    fig.suptitle(f"{task}: training reward per sub-behaviour", fontsize=9)
+    fig.suptitle(mpl(f"{task}: training reward per sub-behaviour"), fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -280,12 +295,12 @@ def _vf_figure(task: str, vf: pd.DataFrame, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7.5, 3.4))
     for (config, part), colour in zip(groups, itertools.cycle(colours)):
         mean = part.groupby("step")[["mean", "low", "high"]].mean()
-        ax.plot(mean.index, mean["mean"], label=config, color=colour)
+        ax.plot(mean.index, mean["mean"], label=mpl(config), color=colour)
         ax.fill_between(mean.index, mean["low"], mean["high"], alpha=0.25, color=colour)
     ax.set_xlabel("env steps")
     ax.set_ylabel("mean abs(V - V_single)")
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))  # off the curves
-    ax.set_title(f"{task}: value-function distance to single", fontsize=9)
+    ax.set_title(mpl(f"{task}: value-function distance to single"), fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -313,10 +328,10 @@ def _success_figure(task: str, runs: list[Run], configs: list[str], path: Path) 
             errors.append([mean - lo, hi - mean])
         axes[k].barh(range(len(configs)), means, xerr=np.array(errors).T, capsize=3)
         axes[k].set_yticks(range(len(configs)))
-        axes[k].set_yticklabels(configs, fontsize=7)
+        axes[k].set_yticklabels([mpl(c) for c in configs], fontsize=7)
         axes[k].set_xlabel(label + " (95% CI across seeds)")
     axes[0].invert_yaxis()  # the table's order, top to bottom (the y axis is shared)
-    fig.suptitle(f"{task}: success rate and success duration", fontsize=9)
+    fig.suptitle(mpl(f"{task}: success rate and success duration"), fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -338,24 +353,29 @@ def scene(task: str, path: Path) -> tuple[Path | None, str]:
     """Figure 6: a picture of the scene, where offscreen rendering works; else why not.
 
     Rendered in a child process: MuJoCo picks its GL backend at import, and a failed GL start
-    must not take the report down."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    must not take the report down. The child runs isolated (`python -I`: neither the working
+    directory nor PYTHON* variables reach its imports) in an empty folder of its own; its
+    picture is written to `path` (whose folder must exist) through `safe_write`."""
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    result = subprocess.run(
-        [sys.executable, "-c", SCENE_SCRIPT, task, str(path)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=120,
-    )
-    if result.returncode != 0 or not path.exists():
-        last = (result.stderr.strip().splitlines() or ["unknown error"])[-1]
-        return None, f"scene picture skipped: offscreen rendering failed ({last[:160]})"
+    with tempfile.TemporaryDirectory(prefix="btbench-scene-") as here:
+        picture = Path(here) / "scene.png"
+        try:
+            result = subprocess.run(
+                [sys.executable, "-I", "-c", SCENE_SCRIPT, task, str(picture)],
+                cwd=here,
+                capture_output=True,
+                text=True,
+                env=env,
+                timeout=120,
+            )
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            return None, f"scene picture skipped: offscreen rendering failed ({exc})"
+        if result.returncode != 0 or not picture.is_file():
+            last = (result.stderr.strip().splitlines() or ["unknown error"])[-1]
+            return None, f"scene picture skipped: offscreen rendering failed ({last[:160]})"
+        safe_write.write_bytes(path, picture.read_bytes())
     return path, ""
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=140)
-    plt.close(fig)
-    return path
+    return safe_write.save_figure(fig, path, dpi=140)

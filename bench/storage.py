@@ -8,6 +8,8 @@ error, so a resumed sweep redoes it and a report skips it.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import os
 import platform
@@ -20,11 +22,43 @@ from typing import Any
 
 import pandas as pd
 
+from btbench.safe_write import write_text
+
 MANIFEST = "manifest.json"
 COMPLETE = "complete"
 FAILED = "failed"
 RUNNING = "running"
 _PACKAGES = ("btbench", "numpy", "pandas", "pyarrow", "matplotlib", "py_trees")
+
+
+def btbench_version() -> str:
+    try:
+        return metadata.version("btbench")
+    except metadata.PackageNotFoundError:
+        return "not installed"
+
+
+def fingerprint(config: dict[str, Any], version: str, *, seed: bool = True) -> str:
+    """A run's identity: everything that defines it (task, method, parameters, given
+    controllers, algorithm, tier and budget, seed) and the package version, hashed. The suite
+    and configuration names are labels, not identity. `seed=False` gives the identity of the
+    configuration's seed group (the rows a report may pool)."""
+    identity = {k: v for k, v in config.items() if k not in ("suite", "configuration")}
+    if not seed:
+        identity.pop("seed", None)
+    # Through JSON first, so a cell's tuples and a manifest's lists hash the same.
+    canonical = json.loads(json.dumps(identity, default=str))
+    text = json.dumps({"config": canonical, "btbench": version}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def manifest_fingerprint(manifest: dict[str, Any], *, seed: bool = True) -> str:
+    """The fingerprint of a run folder's manifest (recomputed for manifests older than the
+    field, from the config and btbench version they record)."""
+    if seed and "fingerprint" in manifest:
+        return str(manifest["fingerprint"])
+    version = str(manifest.get("versions", {}).get("btbench", "unknown"))
+    return fingerprint(manifest["config"], version, seed=seed)
 
 
 def versions() -> dict[str, str]:
@@ -37,6 +71,7 @@ def versions() -> dict[str, str]:
     return out
 
 
+@functools.cache
 def git_sha() -> str:
     try:
         root = Path(__file__).resolve().parent
@@ -84,21 +119,28 @@ def complete_runs(root: Path) -> list[Path]:
 class RunWriter:
     """Writes one run folder; `finish` makes it visible as complete, `fail` as failed."""
 
-    def __init__(self, run_dir: Path, manifest: dict[str, Any]) -> None:
+    def __init__(self, run_dir: Path, manifest: dict[str, Any], *, fresh: bool = True) -> None:
         self.final = Path(run_dir)
         self.partial = self.final.with_name(self.final.name + ".partial")
-        shutil.rmtree(self.partial, ignore_errors=True)
-        self.partial.mkdir(parents=True)
+        if fresh:
+            shutil.rmtree(self.partial, ignore_errors=True)
+        self.partial.mkdir(parents=True, exist_ok=not fresh)
         self.manifest = {**manifest, "status": RUNNING}
         self._write_manifest()
+
+    @classmethod
+    def reopen(cls, run_dir: Path, manifest: dict[str, Any]) -> RunWriter:
+        """The writer of a run whose process died: its `.partial` folder as it was left (or a
+        new one with `manifest`, if the run never wrote its own), to record the failure."""
+        partial = Path(run_dir).with_name(Path(run_dir).name + ".partial")
+        return cls(run_dir, read_manifest(partial) or manifest, fresh=False)
 
     def table(self, name: str, frame: pd.DataFrame) -> None:
         frame.to_parquet(self.partial / f"{name}.parquet", index=False)
 
     def _write_manifest(self) -> None:
-        tmp = self.partial / (MANIFEST + ".tmp")
-        tmp.write_text(json.dumps(self.manifest, indent=2, sort_keys=True, default=str))
-        os.replace(tmp, self.partial / MANIFEST)
+        text = json.dumps(self.manifest, indent=2, sort_keys=True, default=str)
+        write_text(self.partial / MANIFEST, text)
 
     def _publish(self) -> None:
         if self.final.exists():

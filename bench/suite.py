@@ -12,6 +12,7 @@ from typing import Any
 
 from btbench import registry
 from btbench.errors import BtbenchError, SpecError
+from btbench.storage import btbench_version, fingerprint
 
 TIERS = ("smoke", "nightly", "paper")
 _SUITE_KEYS = {"name", "description", "tasks", "seeds", "configuration", "tiers"}
@@ -63,7 +64,12 @@ class Cell:
     @property
     def path(self) -> Path:
         """Run folder relative to the sweep folder."""
-        return Path(self.task) / slug(self.configuration.name) / f"seed-{self.seed}"
+        return Path(slug(self.task)) / slug(self.configuration.name) / f"seed-{self.seed}"
+
+    @property
+    def fingerprint(self) -> str:
+        """Everything that defines the run, hashed (a folder with another one is stale)."""
+        return fingerprint(self.to_dict(), btbench_version())
 
     def to_dict(self) -> dict[str, Any]:
         c = self.configuration
@@ -90,9 +96,20 @@ class Suite:
     seeds: tuple[int, ...]
     tiers: dict[str, dict[str, Any]]
 
+    @property
+    def learned(self) -> bool:
+        """Whether any task is learned (and so needs a tier budget)."""
+        return any(registry.task(t).backend != "tabular" for t in self.cells_by_task)
+
     def cells(self, tier: str = "smoke") -> list[Cell]:
         if tier not in TIERS:
             raise SpecError(f"unknown tier {tier!r}; tiers: {', '.join(TIERS)}")
+        if self.learned and tier not in self.tiers:
+            defined = ", ".join(self.tiers) or "none"
+            raise SpecError(
+                f"suite {self.source}: no [tiers.{tier}] budget, which its learned tasks need "
+                f"(tiers defined: {defined})"
+            )
         budget = dict(self.tiers.get(tier, {}))
         seeds = budget.pop("seeds", self.seeds)  # a tier may run fewer (or more) seeds
         return [
@@ -104,7 +121,42 @@ class Suite:
 
 
 def slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9.+-]+", "_", text).strip("_")
+    """A portable folder name: letters, digits and `.+-_` only (no colon, no separator), never
+    starting or ending with a dot. Distinct names may share a slug: `parse` rejects such suites."""
+    return re.sub(r"[^A-Za-z0-9.+-]+", "_", text).strip("._")
+
+
+_RESERVED = {"CON", "PRN", "AUX", "NUL", *(f"{d}{i}" for d in ("COM", "LPT") for i in range(10))}
+_MAX_FOLDER = 120
+
+
+def _folder_problem(text: str) -> str | None:
+    """Why `text` cannot name a folder of its own, or None."""
+    name = slug(text)
+    if not name:
+        return "maps to an empty folder name"
+    if name.split(".")[0].upper() in _RESERVED or name.endswith("."):
+        return f"maps to folder {name!r}, which Windows cannot hold"
+    if len(name) > _MAX_FOLDER:
+        return f"maps to a folder name of {len(name)} characters (at most {_MAX_FOLDER})"
+    return None
+
+
+def _check_folders(kind: str, names: list[str], fail: Any) -> None:
+    """Every name gets a folder of its own: portable, and distinct from the others' even on a
+    case-insensitive file system (otherwise runs would overwrite each other)."""
+    seen: dict[str, str] = {}
+    for name in names:
+        problem = _folder_problem(name)
+        if problem:
+            raise fail(f"{kind} {name!r} {problem}")
+        key = slug(name).lower()
+        if key in seen and seen[key] != name:
+            raise fail(
+                f"{kind}s {seen[key]!r} and {name!r} map to the same folder {slug(name)!r}; "
+                "rename one"
+            )
+        seen[key] = name
 
 
 def builtin_suites() -> dict[str, Path]:
@@ -130,36 +182,51 @@ def resolve(name_or_path: str) -> Path:
 def load(name_or_path: str) -> Suite:
     path = resolve(name_or_path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"suite {path}: not a UTF-8 text file ({exc.reason})") from None
     except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"suite {path}: malformed TOML: {exc}") from exc
+        raise SpecError(f"suite {path}: malformed TOML: {exc}") from None
+    except OSError as exc:
+        raise SpecError(f"suite {path}: cannot be read ({exc.strerror})") from None
     return parse(data, source=str(path))
 
 
 def parse(data: dict[str, Any], source: str = "<suite>") -> Suite:
+    """Check a whole suite document and build it; every failure is one SpecError naming the
+    file, the configuration and the key (DESIGN.md, "Trust": nothing runs before this)."""
+
     def fail(message: str) -> SpecError:
         return SpecError(f"suite {source}: {message}")
 
+    if not isinstance(data, dict):
+        raise fail("a suite must be a TOML table")
     unknown = sorted(set(data) - _SUITE_KEYS)
     if unknown:
         raise fail(f"unknown key {unknown[0]!r}; accepted: {sorted(_SUITE_KEYS)}")
     name = _typed(data, "name", str, fail)
-    tasks = _typed(data, "tasks", list, fail)
-    seeds = data.get("seeds", [0])
-    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
-        raise fail(f"'seeds' must be a non-empty list of integers, got {seeds!r}")
-    tiers = data.get("tiers", {})
-    if not isinstance(tiers, dict) or set(tiers) - set(TIERS):
-        raise fail(f"'tiers' must be a table with keys among {list(TIERS)}")
-    for tier, budget in tiers.items():
-        tier_seeds = budget.get("seeds", [0])
-        if not tier_seeds or not all(isinstance(s, int) for s in tier_seeds):
-            raise fail(f"tiers.{tier}.seeds must be a non-empty list of integers")
+    _check_folders("suite name", [name], fail)
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise fail(f"'description' must be a string, got {description!r}")
+    tasks = _strings(_typed(data, "tasks", list, fail), "tasks", fail)
+    if not tasks:
+        raise fail("'tasks' must name at least one task")
     for task in tasks:
         try:
             registry.task(task)
         except BtbenchError as exc:
             raise fail(str(exc)) from None
+    _check_folders("task", list(dict.fromkeys(tasks)), fail)
+    seeds = _seeds(data.get("seeds", [0]), "seeds", fail)
+    tiers = data.get("tiers", {})
+    if not isinstance(tiers, dict) or set(tiers) - set(TIERS):
+        raise fail(f"'tiers' must be a table with keys among {list(TIERS)}, got {tiers!r}")
+    for tier, budget in tiers.items():
+        if not isinstance(budget, dict):
+            raise fail(f"tiers.{tier} must be a table, got {budget!r}")
+        if "seeds" in budget:
+            _seeds(budget["seeds"], f"tiers.{tier}.seeds", fail)
     raw_configs = data.get("configuration")
     if not isinstance(raw_configs, list) or not raw_configs:
         raise fail("needs at least one [[configuration]] table")
@@ -169,14 +236,71 @@ def parse(data: dict[str, Any], source: str = "<suite>") -> Suite:
             if any(c.name == config.name for c in by_task[task_name]):
                 raise fail(f"configuration name {config.name!r} is used twice")
             by_task[task_name].append(config)
+    for configs in by_task.values():
+        _check_folders("configuration", [c.name for c in configs], fail)
+    _check_budgets(by_task, tiers, fail)
     return Suite(
         name=name,
-        description=data.get("description", ""),
+        description=description,
         source=source,
         cells_by_task=by_task,
-        seeds=tuple(seeds),
+        seeds=seeds,
         tiers=tiers,
     )
+
+
+def _strings(values: list[Any], key: str, fail: Any) -> list[str]:
+    if not all(isinstance(v, str) for v in values):
+        bad = next(v for v in values if not isinstance(v, str))
+        raise fail(f"{key!r} must be a list of strings, got {bad!r} in it")
+    if len(set(values)) < len(values):
+        twice = next(v for v in values if values.count(v) > 1)
+        raise fail(f"{key!r} names {twice!r} twice")
+    return values
+
+
+def _seeds(seeds: Any, key: str, fail: Any) -> tuple[int, ...]:
+    """Seeds are unique non-negative integers below 2**32 (numpy's and SB3's range)."""
+    ok = isinstance(seeds, list) and seeds
+    ok = ok and all(isinstance(s, int) and not isinstance(s, bool) for s in seeds)
+    if not ok or not all(0 <= s < 2**32 for s in seeds):
+        raise fail(f"{key!r} must be a non-empty list of integers in [0, 2**32), got {seeds!r}")
+    if len(set(seeds)) < len(seeds):
+        twice = next(s for s in seeds if seeds.count(s) > 1)
+        raise fail(f"{key!r} lists seed {twice} twice")
+    return tuple(seeds)
+
+
+def _check_budgets(
+    by_task: dict[str, list[Configuration]], tiers: dict[str, Any], fail: Any
+) -> None:
+    """Every tier's budget, with each learned configuration's learner tables laid over it, is
+    checked by the backend that will read it (keys known, values in range)."""
+    learned = [
+        config
+        for task, configs in by_task.items()
+        if registry.task(task).backend != "tabular"
+        for config in configs
+    ]
+    if not learned:
+        for tier, budget in tiers.items():
+            extra = sorted(set(budget) - {"seeds"})
+            if extra:
+                raise fail(
+                    f"tiers.{tier}: key {extra[0]!r} is unused: every task is solved exactly "
+                    "(a tier may set only 'seeds')"
+                )
+        return
+    from btbench.sb3.budget import check_budget
+
+    for tier, raw in tiers.items():
+        budget = {k: v for k, v in raw.items() if k != "seeds"}
+        for config in learned:
+            try:
+                check_budget(config.budget(budget))
+            except BtbenchError as exc:
+                label = f", configuration {config.name!r}" if config.learner else ""
+                raise fail(f"tiers.{tier}{label}: {exc}") from None
 
 
 def _typed(data: dict[str, Any], key: str, kind: type, fail: Any) -> Any:
@@ -196,15 +320,34 @@ def _expand(raw: Any, tasks: list[str], fail: Any) -> list[tuple[str, Configurat
         raise fail(f"configuration: unknown key {unknown[0]!r}; accepted: {sorted(_CONFIG_KEYS)}")
     method_name = _typed(raw, "method", str, fail)
     name = raw.get("name", method_name)
-    method = registry.method_class(method_name)
+    if not isinstance(name, str) or not name.strip():
+        raise fail(f"configuration 'name' must be a non-empty string, got {name!r}")
+
+    def bad(key: str, message: str) -> SpecError:
+        return fail(f"configuration {name!r}: {key!r} {message}")
+
+    try:
+        method = registry.method_class(method_name)
+    except BtbenchError as exc:
+        raise fail(f"configuration {name!r}: {exc}") from None
     params = raw.get("params", {})
     sweep = raw.get("sweep", {})
-    if not isinstance(params, dict) or not isinstance(sweep, dict):
-        raise fail(f"configuration {name!r}: 'params' and 'sweep' must be tables")
-    if not all(isinstance(v, list) and v for v in sweep.values()):
-        raise fail(f"configuration {name!r}: each sweep entry must be a non-empty list")
-    given = tuple(raw.get("given", ()))
+    for key, value in (("params", params), ("sweep", sweep)):
+        if not isinstance(value, dict):
+            raise bad(key, f"must be a table, got {value!r}")
+    for key, values in sweep.items():
+        if not isinstance(values, list) or not values:
+            raise bad("sweep", f"entry {key!r} must be a non-empty list, got {values!r}")
+        if key in params:
+            raise bad("sweep", f"entry {key!r} is also fixed in 'params'")
+    given = raw.get("given", [])
+    if not isinstance(given, list):
+        raise bad("given", f"must be a list of given controller names, got {given!r}")
+    given = tuple(_strings(given, "given", fail))
     config_tasks = raw.get("tasks", tasks)
+    if not isinstance(config_tasks, list) or not config_tasks:
+        raise bad("tasks", f"must be a non-empty list of the suite's tasks, got {config_tasks!r}")
+    _strings(config_tasks, "tasks", fail)
     for task in config_tasks:
         if task not in tasks:
             raise fail(f"configuration {name!r} names task {task!r}, not in the suite's tasks")

@@ -51,18 +51,22 @@ def run(
     seed: int,
     folder: Path,
     algorithm: str = "ppo",
+    save_models: bool = False,
 ) -> dict[str, pd.DataFrame]:
+    """Train, evaluate and tabulate one run; the models are written to `folder/models/` only
+    when asked (nothing in btbench reads them back)."""
     budget = Budget.from_dict(budget_raw)
     trained = train(task, method, given, budget, seed, algorithm=algorithm)
     policy = ComposedPolicy(trained.controllers, trained.regions)
     episodes = evaluate(
         task.make_batch, policy, budget.eval_episodes, EVAL_SEED, slots=task.eval_slots
     )
-    models = folder / "models"
-    models.mkdir(exist_ok=True)
-    for region, controller in trained.controllers.items():
-        name = "single" if method.monolithic else task.region_order[region].replace(" ", "-")
-        controller.save(str(models / name))
+    if save_models:
+        models = folder / "models"
+        models.mkdir(exist_ok=True)
+        for region, controller in trained.controllers.items():
+            name = "single" if method.monolithic else task.region_order[region].replace(" ", "-")
+            controller.save(str(models / name))
     probes = trained.probes.assign(values=[np.asarray(v) for v in trained.probes["values"]])
     metrics = table2(episodes) | {
         "train_seconds": trained.seconds,

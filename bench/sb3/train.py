@@ -13,7 +13,7 @@ from pi_A's training, then Move To (VF) on top), plus `steps` for each further s
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from btbench.errors import BtbenchError, SpecError
 from btbench.method import Method
+from btbench.sb3.budget import Budget
 from btbench.sb3.cooperative import make_cooperative
 from btbench.sb3.evaluate import ComposedPolicy
 from btbench.sb3.learners import GivenController, PPOController
@@ -37,27 +38,6 @@ Controller = PPOController | SACController
 
 class TrainingDiverged(BtbenchError):
     """A learner's parameters or a batch became NaN / inf."""
-
-
-@dataclass(frozen=True)
-class Budget:
-    steps: int  # env steps per trained controller and stage (see the module docstring)
-    n_envs: int = 16
-    n_steps: int = 256  # steps of the shared stream per update
-    checkpoints: int = 5  # value probes over training (paper Figure 10)
-    eval_episodes: int = 1000
-    ppo: dict[str, Any] = field(default_factory=dict)  # PPO settings over PPO_DEFAULTS
-    sac: dict[str, Any] = field(default_factory=dict)  # SAC settings over SAC_DEFAULTS
-
-    @classmethod
-    def from_dict(cls, raw: dict[str, Any]) -> Budget:
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(raw) - known)
-        if unknown:
-            raise SpecError(f"unknown budget key {unknown[0]!r}; accepted: {sorted(known)}")
-        if "steps" not in raw:
-            raise SpecError("the tier's budget needs 'steps' (env steps per region)")
-        return cls(**raw)
 
 
 @dataclass
