@@ -121,6 +121,9 @@ def main(argv: list[str] | None = None) -> int:
     except BtbenchError as exc:
         print(f"btbench: error: {_one_line(str(exc))}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # before a sweep's own handler is in place (loading, parsing)
+        print("btbench: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:  # e.g. `btbench list | head`: the reader left, nothing is wrong
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0

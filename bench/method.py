@@ -96,6 +96,10 @@ def make_params(method: type[Method] | Method, raw: Mapping[str, Any] | None) ->
                 f"got {value!r}"
             )
         if expected is float and isinstance(value, int) and not isinstance(value, bool):
+            if abs(value) > 2**53:
+                raise ParameterError(
+                    f"method {method.name!r}: parameter {key!r} = {value} is out of range"
+                )
             raw[key] = float(value)
         elif expected in (int, float, str, bool) and not isinstance(value, expected):
             raise ParameterError(
@@ -106,7 +110,7 @@ def make_params(method: type[Method] | Method, raw: Mapping[str, Any] | None) ->
         return cls(**raw)
     except ParameterError:
         raise
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, ArithmeticError) as exc:
         raise ParameterError(f"method {method.name!r}: {exc}") from exc
 
 

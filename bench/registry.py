@@ -63,7 +63,13 @@ def task(name: str) -> Any:
         if family_name not in _group(FAMILIES_GROUP):
             known = ", ".join(family_names()) or "none"
             raise PluginError(f"unknown task family {family_name!r} in {name!r}; known: {known}")
-        return family(family_name)(variant)
+        factory = family(family_name)
+        try:
+            return factory(variant)
+        except PluginError:
+            raise
+        except Exception as exc:  # a family's own error on a bad variant: one line
+            raise PluginError(f"task {name!r}: {type(exc).__name__}: {exc}") from exc
     if name not in _group(TASKS_GROUP):
         families = [f"{f}:<variant>" for f in family_names()]
         known = ", ".join(task_names() + families)

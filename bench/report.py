@@ -84,8 +84,11 @@ def write(roots: Path | list[Path], out: Path | None = None) -> Report:
         raise SpecError(_nothing_reported(roots, got.skipped))
     table = _ordered(pd.DataFrame(got.rows), got.sweeps)
     out = Path(out or roots[0])
-    out.mkdir(parents=True, exist_ok=True)
-    figures_dir = safe_write.real_dir(out / "figures")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        figures_dir = safe_write.real_dir(out / "figures")
+    except OSError as exc:
+        raise SpecError(f"--out {str(out)!r}: cannot write there ({exc.strerror})") from None
     with matplotlib.style.context("default"):  # not the styles of a matplotlibrc in the cwd
         sections, figures, table, skipped = _sections(table, got, figures_dir)
         if table.empty:
@@ -177,6 +180,7 @@ def _csv_text(public: pd.DataFrame) -> str:
     for column in safe.columns:
         if not pd.api.types.is_numeric_dtype(safe[column]):
             safe[column] = safe[column].map(escape.csv_cell)
+    safe.columns = [escape.csv_cell(escape.line(c)) for c in safe.columns]  # metric names too
     return safe.to_csv(index=False)
 
 

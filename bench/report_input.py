@@ -26,6 +26,7 @@ from btbench import registry
 from btbench.storage import COMPLETE, FAILED, MANIFEST, manifest_fingerprint
 
 SWEEP = "sweep.json"
+_OURS = {"figures", ".claims"}  # folders a sweep or report makes itself: no runs inside
 MAX_JSON_BYTES = 16 * 2**20
 # The manifest's config keys a report needs, with their types.
 _CONFIG_TYPES = {"task": str, "configuration": str, "method": str, "seed": int, "tier": str}
@@ -84,6 +85,9 @@ def collect(roots: list[Path], needs: Needs) -> Collected:
                 continue
             seen.add(real)
             shown = _shown(roots, root, folder)
+            if isinstance(partial, str):
+                out.skipped.append(Skipped(shown, partial))
+                continue
             if partial:
                 partials.add(real)
                 out.skipped.append(Skipped(shown, "unfinished (.partial)"))
@@ -95,10 +99,13 @@ def collect(roots: list[Path], needs: Needs) -> Collected:
                 out.skipped.append(Skipped(shown, exc.reason))
                 continue
             fingerprints[real] = row["fingerprint"]
-            if row["fingerprint"] in first:
-                out.skipped.append(Skipped(shown, f"duplicate of {first[row['fingerprint']]}"))
+            # What a row pools on (configuration identity and seed), not the stored field,
+            # which a copy may carry edited.
+            same = f"{row['configuration_fingerprint']} seed {row['seed']}"
+            if same in first:
+                out.skipped.append(Skipped(shown, f"duplicate of {first[same]}"))
                 continue
-            first[row["fingerprint"]] = shown
+            first[same] = shown
             row["_run_dir"] = os.path.abspath(folder)
             row["_shown"] = shown
             out.rows.append(row)
@@ -126,9 +133,17 @@ def _shown(roots: list[Path], root: Path, path: Path) -> str:
 
 def _folders(root: Path):
     """Run folders at or below `root` (holding a manifest, or named `*.partial`), sorted; links
-    to folders are not followed and run folders are not searched further."""
-    for here, dirs, files in os.walk(root):
+    to folders are not followed and run folders are not searched further. A folder that cannot
+    be listed, or a link to a folder, is yielded with the reason as a string."""
+    errors: list[OSError] = []
+    for here, dirs, files in os.walk(root, onerror=errors.append):
+        while errors:
+            error = errors.pop()
+            yield Path(error.filename or here), f"cannot be read: {error.strerror or error}"
         dirs.sort()
+        for name in [d for d in dirs if os.path.islink(os.path.join(here, d))]:
+            if name not in _OURS:
+                yield Path(here) / name, "a symbolic link to a folder (not followed)"
         if Path(here).name.endswith(".partial"):
             dirs.clear()
             yield Path(here), True
@@ -221,7 +236,7 @@ def _read_run(folder: Path, needs: Needs) -> tuple[dict[str, Any], dict[str, pd.
     config = _config(manifest)
     try:
         identity = manifest_fingerprint(manifest), manifest_fingerprint(manifest, seed=False)
-    except (AttributeError, TypeError, ValueError) as exc:
+    except (AttributeError, TypeError, ValueError, RecursionError) as exc:
         raise _Unreadable(f"{MANIFEST}: no fingerprint ({_short(exc)})") from exc
     try:
         task = registry.task(config["task"])

@@ -57,7 +57,7 @@ SWEEP_FILE = "sweep.json"
 
 
 CLAIMS = ".claims"  # lock files of the cells being run, one per cell
-_GRACE = 2.0  # seconds a stopped run gets to end before it is killed
+_GRACE = 2.0  # seconds an idle worker gets to exit at the end of a sweep
 
 
 class StaleRunsError(SpecError):
@@ -250,7 +250,7 @@ def run_suite(
             importlib.import_module(module)
     git_sha()  # once, cached: the runs are forks of this process and run its code
     with bar, _stop_signals() as stop:
-        _Scheduler(out, workers, save_models, results, bar).run(todo, stop)
+        _Scheduler(out, workers, (save_models, rerun_stale), results, bar).run(todo, stop)
     return results
 
 
@@ -275,9 +275,9 @@ class _Worker:
     """A process that runs the cells it is sent, one at a time, until it is sent None; what it
     loaded for one run (imports, a task's probe states) serves the next."""
 
-    def __init__(self, context: Any, out: Path, save_models: bool, started: str) -> None:
+    def __init__(self, context: Any, out: Path, options: tuple[bool, bool], started: str) -> None:
         self.conn, child = context.Pipe()
-        args = (child, out, save_models, started)
+        args = (child, out, options, started)
         self.process = context.Process(target=_serve, args=args)
         self.process.start()
         child.close()
@@ -288,18 +288,21 @@ class _Worker:
         self.conn.send(job.cell)
 
 
-def _serve(conn: Any, out: Path, save_models: bool, started: str) -> None:
+def _serve(conn: Any, out: Path, options: tuple[bool, bool], started: str) -> None:
     """A worker's loop: claim each cell sent, run it unless another process holds it or has
     finished it since the sweep started, release it, answer (status, error)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the sweep's process stops the sweep
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    save_models, rerun_stale = options
+    # The sweep's process stops the sweep (and kills its workers): a SIGINT or SIGTERM sent to
+    # the whole process group must not end a run as if it had crashed.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     while (cell := conn.recv()) is not None:
         claim = Claim(out, cell)
         if not claim.acquire():
             conn.send(("claimed", ""))
             continue
         try:
-            result = _elsewhere(out / cell.path, cell, started)
+            result = _elsewhere(out / cell.path, cell, started, rerun_stale)
             result = result or execute(cell, out / cell.path, save_models)
         finally:
             claim.release()  # after the run folder is published
@@ -312,9 +315,9 @@ class _Scheduler:
     worker that dies fails its run only, and a new one takes its place."""
 
     def __init__(
-        self, out: Path, workers: int, save_models: bool, results: list[CellResult], bar: tqdm
+        self, out: Path, workers: int, options: tuple[bool, bool], results: list, bar: tqdm
     ) -> None:
-        self.out, self.workers, self.save_models = out, workers, save_models
+        self.out, self.workers, self.options = out, workers, options  # save_models, rerun_stale
         self.results, self.bar = results, bar
         self.started = datetime.now(UTC).isoformat()
         self.context = multiprocessing.get_context("fork")  # the sweep's plugins, no re-import
@@ -323,14 +326,11 @@ class _Scheduler:
     def run(self, todo: deque[Cell], stop: dict[str, int | None]) -> None:
         try:
             while todo or any(w.job for w in self.pool):
-                if stop["signal"] is not None:
-                    busy = sum(w.job is not None for w in self.pool)
-                    _stop_all(self.pool)
-                    finished = sum(r.status in (COMPLETE, "skipped") for r in self.results)
-                    raise SweepInterrupted(stop["signal"], finished, self.bar.total, busy)
                 self._dispatch(todo)
                 busy = [w for w in self.pool if w.job]
                 wait([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout=0.2)
+                if stop["signal"] is not None:
+                    self._stop(stop["signal"])
                 for worker in busy:
                     self._collect(worker)
         finally:
@@ -341,6 +341,14 @@ class _Scheduler:
                 worker.process.join(_GRACE)
                 if worker.process.is_alive():
                     worker.process.kill()
+
+    def _stop(self, signum: int) -> None:
+        for worker in [w for w in self.pool if w.job and w.conn.poll()]:
+            self._collect(worker)  # answers already sent count as finished
+        busy = sum(w.job is not None for w in self.pool)
+        _stop_all(self.pool)
+        finished = sum(r.status in (COMPLETE, "skipped") for r in self.results)
+        raise SweepInterrupted(signum, finished, self.bar.total, busy)
 
     def _record(self, result: CellResult) -> None:
         self.results.append(result)
@@ -364,7 +372,7 @@ class _Scheduler:
             if idle is None:
                 if len(self.pool) >= self.workers:
                     return
-                idle = _Worker(self.context, self.out, self.save_models, self.started)
+                idle = _Worker(self.context, self.out, self.options, self.started)
                 self.pool.append(idle)
             idle.send(_Job(todo.popleft(), time.perf_counter()))
 
@@ -373,11 +381,15 @@ def _seconds(job: _Job) -> float:
     return time.perf_counter() - job.started
 
 
-def _elsewhere(run_dir: Path, cell: Cell, since: str) -> CellResult | None:
-    """The result another process wrote for `cell` after `since`, if any."""
+def _elsewhere(run_dir: Path, cell: Cell, since: str, rerun_stale: bool) -> CellResult | None:
+    """The result another process wrote for `cell` after `since`, if any (a stale folder that
+    appeared since the sweep looked is refused as at its start)."""
     now = state(run_dir, cell)
     if now == "done":
         return CellResult(cell, "skipped", 0.0)
+    if now == "stale" and not rerun_stale:
+        error = "StaleRun: another process wrote this folder with other settings; --rerun-stale"
+        return CellResult(cell, FAILED, 0.0, error)
     manifest = read_manifest(run_dir) or {}
     if now == FAILED and str(manifest.get("timings", {}).get("finished", "")) >= since:
         return CellResult(cell, FAILED, 0.0, f"{manifest.get('error')} (in another process)")
@@ -407,7 +419,8 @@ def _crashed(worker: _Worker, out: Path) -> str:
     claim = Claim(out, cell)
     if claim.acquire():  # else another process has taken the cell up since: its folder now
         try:
-            RunWriter.reopen(out / cell.path, _manifest(cell)).fail(error)
+            if state(out / cell.path, cell) != "done":  # it may have died after publishing
+                RunWriter.reopen(out / cell.path, _manifest(cell)).fail(error)
         finally:
             claim.release()
     return error
@@ -415,13 +428,9 @@ def _crashed(worker: _Worker, out: Path) -> str:
 
 def _stop_all(pool: list[_Worker]) -> None:
     for worker in pool:
-        worker.process.terminate()
-    deadline = time.monotonic() + _GRACE
+        worker.process.kill()  # workers ignore SIGTERM; their runs stay `.partial`
     for worker in pool:
-        worker.process.join(max(deadline - time.monotonic(), 0.0))
-        if worker.process.is_alive():
-            worker.process.kill()
-            worker.process.join()
+        worker.process.join()
     pool.clear()
 
 

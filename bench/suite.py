@@ -127,6 +127,9 @@ def slug(text: str) -> str:
 
 
 _RESERVED = {"CON", "PRN", "AUX", "NUL", *(f"{d}{i}" for d in ("COM", "LPT") for i in range(10))}
+# Names the sweep and report folders use themselves (a task or configuration folder so named
+# would be read as one of them).
+_OURS = {"figures", "manifest.json", "sweep.json", "report.md", "report.csv", "claims"}
 _MAX_FOLDER = 120
 
 
@@ -137,6 +140,8 @@ def _folder_problem(text: str) -> str | None:
         return "maps to an empty folder name"
     if name.split(".")[0].upper() in _RESERVED or name.endswith("."):
         return f"maps to folder {name!r}, which Windows cannot hold"
+    if name.lower() in _OURS or name.lower().endswith((".partial", ".tmp", ".lock")):
+        return f"maps to folder {name!r}, a name btbench's own files use"
     if len(name) > _MAX_FOLDER:
         return f"maps to a folder name of {len(name)} characters (at most {_MAX_FOLDER})"
     return None
@@ -187,6 +192,8 @@ def load(name_or_path: str) -> Suite:
         raise SpecError(f"suite {path}: not a UTF-8 text file ({exc.reason})") from None
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"suite {path}: malformed TOML: {exc}") from None
+    except RecursionError:
+        raise SpecError(f"suite {path}: malformed TOML: nested too deeply") from None
     except OSError as exc:
         raise SpecError(f"suite {path}: cannot be read ({exc.strerror})") from None
     return parse(data, source=str(path))
@@ -295,6 +302,10 @@ def _check_budgets(
 
     for tier, raw in tiers.items():
         budget = {k: v for k, v in raw.items() if k != "seeds"}
+        try:
+            check_budget(budget)  # the tier alone first: its tables must be tables to merge
+        except BtbenchError as exc:
+            raise fail(f"tiers.{tier}: {exc}") from None
         for config in learned:
             try:
                 check_budget(config.budget(budget))

@@ -63,6 +63,20 @@ BAD_SUITES = {
         None,  # accepted: the default folder is results/runs/x (test below)
     ),
     "suite name of slashes only": ('name = "//"\ntasks = ["gridrooms-fig1-a"]\n' + LOCAL, "empty"),
+    "a name ending in .partial": (
+        HEAD + '[[configuration]]\nname = "x.partial"\nmethod = "local"\n',
+        "a name btbench's own files use",
+    ),
+    "a name of btbench's files": (
+        HEAD + '[[configuration]]\nname = "manifest.json"\nmethod = "local"\n',
+        "a name btbench's own files use",
+    ),
+    "huge integer for a float": (
+        HEAD
+        + '[[configuration]]\nmethod = "cooperative-critic"\nparams = { eta = 1%s }\n'
+        % ("0" * 400),
+        "out of range",
+    ),
     "non-string name": (HEAD + "[[configuration]]\nname = 3\nmethod = 'local'\n", "name"),
     "task twice": (
         'name = "bad"\ntasks = ["gridrooms-fig1-a", "gridrooms-fig1-a"]\n' + LOCAL,
@@ -132,6 +146,14 @@ BAD_SUITES = {
         "utd",
     ),
     "a learned suite without the tier": (PUSHBOX + LOCAL, "no [tiers.smoke] budget"),
+    "tier learner not a table": (
+        PUSHBOX
+        + '[[configuration]]\nmethod = "local"\nppo = { n_epochs = 3 }\n'
+        + SMOKE
+        + "ppo = 5\n",
+        "'ppo' must be a table",
+    ),
+    "infinite learning rate": (PUSHBOX + LOCAL + SMOKE + "ppo = { learning_rate = inf }\n", "inf"),
 }
 
 
@@ -185,7 +207,11 @@ def test_family_task_folders_are_portable():
 
 @pytest.mark.parametrize(
     ("content", "message"),
-    [(b"\x00\xff\xfe binary", "not a UTF-8 text file"), (b'name = "x"\ntasks = [\n', "malformed")],
+    [
+        (b"\x00\xff\xfe binary", "not a UTF-8 text file"),
+        (b'name = "x"\ntasks = [\n', "malformed"),
+        (b"a = " + b"[" * 900 + b"]" * 900, "nested too deeply"),
+    ],
 )
 def test_unreadable_suite_files(tmp_path, capsys, content, message):
     path = tmp_path / "suite.toml"
@@ -355,16 +381,27 @@ def uninterrupted(tmp_path_factory) -> dict[str, pd.DataFrame]:
     return _tables(where / "out")
 
 
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_stops_a_parallel_sweep_and_a_rerun_completes_it(tmp_path, signum, uninterrupted):
+@pytest.mark.parametrize(
+    ("signum", "group"),
+    [(signal.SIGINT, False), (signal.SIGTERM, False), (signal.SIGTERM, True)],
+    ids=["SIGINT", "SIGTERM", "SIGTERM to the process group"],
+)
+def test_a_signal_stops_a_parallel_sweep_and_a_rerun_completes_it(
+    tmp_path, signum, group, uninterrupted
+):
+    """Ctrl-C sends SIGINT to the whole process group; `timeout` and systemd send SIGTERM to
+    the process or the group: the workers' runs stay unfinished, never become failures."""
     path = _suite_file(tmp_path, ETAS)
     out = tmp_path / "out"
-    sweep = _cli("run", str(path), "--out", str(out), "--workers", "2")
+    sweep = _cli("run", str(path), "--out", str(out), "--workers", "2", start_new_session=group)
     deadline = time.monotonic() + 60
     while len(complete_runs(out)) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
     sent = time.monotonic()
-    sweep.send_signal(signum)
+    if group:
+        os.killpg(sweep.pid, signum)
+    else:
+        sweep.send_signal(signum)
     _, err = sweep.communicate(timeout=30)
     assert time.monotonic() - sent < 5
     assert sweep.returncode == 128 + signum
@@ -372,6 +409,9 @@ def test_a_signal_stops_a_parallel_sweep_and_a_rerun_completes_it(tmp_path, sign
     assert last.startswith(f"btbench: stopped by {signal.Signals(signum).name}: ")
     assert "runs finished" in last and "rerun the same command to resume" in last
     assert 2 <= len(complete_runs(out)) < RUNS
+    for folder in out.glob("*/*/seed-*"):  # the runs in flight stay unfinished, none failed
+        status = read_manifest(folder)["status"]
+        assert status == ("running" if folder.name.endswith(".partial") else "complete")
     assert main(["run", str(path), "--out", str(out), "--workers", "2"]) == 0
     assert len(complete_runs(out)) == RUNS and not list(out.rglob("*.partial"))
     resumed = _tables(out)

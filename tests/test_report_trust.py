@@ -427,3 +427,36 @@ def test_report_cli_executes_nothing_from_the_working_directory(grid_sweep, tmp_
     assert target.read_text() == "not yours"
     assert not figure.is_symlink() and figure.read_bytes()[:4] == b"\x89PNG"
     assert "## gridrooms-fig1-a" in (grid_sweep / "report.md").read_text()
+
+
+def test_a_copy_with_an_edited_fingerprint_field_is_still_a_duplicate(sweep):
+    copy = _copy(sweep, "local-forged/seed-0")
+    manifest = _manifest(copy)
+    manifest["fingerprint"] = "0" * 16  # what a row pools on is recomputed, not this field
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    made = report.write(sweep)
+    assert len(made.table) == 4
+    assert _listed(made.markdown.read_text(), f"{TASK}/local-forged/seed-0", "duplicate of")
+
+
+def test_linked_and_unlistable_folders_are_listed_not_dropped(sweep, tmp_path):
+    outside = Path(shutil.copytree(sweep / TASK / "local", tmp_path / "elsewhere"))
+    (sweep / TASK / "linked").symlink_to(outside, target_is_directory=True)
+    markdown = report.write(sweep).markdown.read_text()
+    assert _listed(markdown, f"{TASK}/linked", "a symbolic link to a folder (not followed)")
+
+
+def test_csv_headers_from_metric_names_are_no_formulas(sweep):
+    metrics = sweep / TASK / "local" / "seed-0" / "metrics.parquet"
+    frame = pd.read_parquet(metrics)
+    frame['=HYPERLINK("http://x","y")'] = 1.0
+    frame.to_parquet(metrics)
+    header = report.write(sweep).csv.read_text().splitlines()[0]
+    assert not any(cell.strip('"').startswith("=") for cell in header.split(","))
+
+
+def test_a_report_out_that_is_a_file_is_a_one_line_error(sweep, tmp_path):
+    a_file = tmp_path / "a-file"
+    a_file.write_text("")
+    with pytest.raises(SpecError, match="cannot write there"):
+        report.write(sweep, a_file)

@@ -13,6 +13,7 @@ Ranges are checked for the common numbers; the types of the rest are SB3's to ju
 from __future__ import annotations
 
 import inspect
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from functools import cache
@@ -42,15 +43,21 @@ class _Rule(NamedTuple):
     wanted: str  # "must be <wanted>"
 
 
+_LIMIT = 2**40  # above any budget that could run: a typo, not a budget
+
+
 def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
+    """A finite number (TOML has inf and nan), not a boolean."""
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    return number and math.isfinite(value) and abs(value) < _LIMIT
 
 
 def _integer(low: int) -> _Rule:
     def accepts(value: Any) -> bool:
-        return isinstance(value, int) and not isinstance(value, bool) and value >= low
+        integer = isinstance(value, int) and not isinstance(value, bool)
+        return integer and low <= value < _LIMIT
 
-    return _Rule(accepts, f"an integer >= {low}")
+    return _Rule(accepts, f"an integer >= {low} (below 2**40)")
 
 
 def _number(within: Callable[[float], bool], text: str) -> _Rule:
@@ -108,7 +115,7 @@ _RANGES: dict[str, dict[str, _Rule]] = {
         "tau": _FRACTION,
         "ent_coef": _Rule(_sac_ent_coef, 'a number >= 0, "auto" or "auto_<number > 0>"'),
         "target_entropy": _Rule(lambda v: v == "auto" or _is_number(v), 'a number or "auto"'),
-        "utd": _POSITIVE,
+        "utd": _number(lambda x: 0 < x <= 1000, "in (0, 1000]"),
         "learning_starts": _integer(0),
         "value_samples": _COUNT,
     },
