@@ -6,7 +6,7 @@ from functools import cache
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
-from btbench.errors import PluginError
+from btbench.errors import BtbenchError, PluginError
 from btbench.method import Method
 
 METHODS_GROUP = "btbench.methods"
@@ -66,7 +66,7 @@ def task(name: str) -> Any:
         factory = family(family_name)
         try:
             return factory(variant)
-        except PluginError:
+        except BtbenchError:
             raise
         except Exception as exc:  # a family's own error on a bad variant: one line
             raise PluginError(f"task {name!r}: {type(exc).__name__}: {exc}") from exc
