@@ -4,8 +4,13 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+import torch
 
 from btbench.sb3.learners import Replay
+
+# One thread, as the runner gives each run: tests that train directly would otherwise run
+# two OpenMP threads per process on a shared 2-core machine, which slows small ops manyfold.
+torch.set_num_threads(1)
 
 
 @pytest.fixture
@@ -22,6 +27,7 @@ def random_replay() -> Callable[..., Replay]:
             rng.normal(size=n).astype(np.float32),
             rng.uniform(-1, 1, (n, obs_dim)).astype(np.float32),
             (rng.random(n) < done_rate).astype(np.float32),
+            np.zeros(n, dtype=np.int64),  # all rows of member 0
         )
 
     return make

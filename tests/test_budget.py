@@ -200,8 +200,8 @@ def test_a_budget_that_passes_builds_the_learners():
     assert learner.model.use_sde and learner.model.n_epochs == 1
     given = EnvGivenController("hold", lambda obs: np.zeros((len(obs), 3), np.float32))
     GivenController(given, SPACE, SPACE, ppo, 0)
-    controller = SACController(SPACE, SPACE, sac, seed=0)
-    assert controller.learning_starts == 0 and len(controller.policy.critic.q_networks) == 3
+    controller = SACController(SPACE, SPACE, sac, seeds=[0])
+    assert controller.learning_starts == 0 and controller.critic.copies == 3
 
 
 def test_the_built_in_suites_budgets_pass():

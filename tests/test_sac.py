@@ -1,7 +1,5 @@
 """The SAC learner: its soft value estimate, its replay writes, and the algorithm switch."""
 
-from copy import deepcopy
-
 import gymnasium as gym
 import numpy as np
 import pandas as pd
@@ -14,7 +12,7 @@ from btbench import registry, suite
 from btbench.cli import main
 from btbench.errors import SpecError
 from btbench.sb3.learners import Replay, _SpacesEnv
-from btbench.sb3.sac import SAC_DEFAULTS, SACController, _extend
+from btbench.sb3.sac import SAC_DEFAULTS, SACController, _actor_linears, _linears
 from btbench.sb3.train import Budget, train
 from btbench.storage import complete_runs, read_manifest
 
@@ -27,14 +25,18 @@ def dynamics(x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.clip(x + STEP * a, -1.0, 1.0), -np.abs(x[:, 0])
 
 
+def replay(obs, actions, rewards, next_obs, dones) -> Replay:
+    return Replay(obs, actions, rewards, next_obs, dones, np.zeros(len(obs), dtype=np.int64))
+
+
 def monte_carlo(controller: SACController, starts: np.ndarray, rollouts: int):
     """Means of sum_t gamma^t (r_t - alpha log pi(a_t | s_t)) (soft) and of sum_t gamma^t r_t
-    over rollouts of the policy."""
+    over rollouts of the policy (held fixed, so SB3's actor of the member is the learner's)."""
     x = np.repeat(starts, rollouts, axis=0).astype(np.float32)
     soft, plain, discount = np.zeros(len(x)), np.zeros(len(x)), 1.0
     for _ in range(110):  # gamma^110 < 1e-5
         with th.no_grad():
-            scaled, log_prob = controller.policy.actor.action_log_prob(th.as_tensor(x))
+            scaled, log_prob = controller.models[0].actor.action_log_prob(th.as_tensor(x))
         x_next, reward = dynamics(x, scaled.numpy())
         soft += discount * (reward - ALPHA * log_prob.numpy())
         plain += discount * reward
@@ -53,19 +55,19 @@ def test_soft_value_matches_monte_carlo_returns_of_a_fixed_policy():
         "batch_size": 1024,
         "policy_kwargs": {"net_arch": [64, 64]},
     }
-    controller = SACController(SPACE, SPACE, sac, seed=0)
-    controller.policy.actor.requires_grad_(False)  # a fixed policy: only the critic learns
+    controller = SACController(SPACE, SPACE, sac, seeds=[0])
+    controller.actor.flat.requires_grad_(False)  # a fixed policy: only the critic learns
     rng = np.random.default_rng(0)
     x = rng.uniform(-1, 1, (20_000, 1)).astype(np.float32)
     a = rng.uniform(-1, 1, (20_000, 1)).astype(np.float32)
     x_next, reward = dynamics(x, a)
-    _extend(controller.buffer, Replay(x, a, reward, x_next, np.zeros(len(x), np.float32)))
+    controller.store(replay(x, a, reward, x_next, np.zeros(len(x), np.float32)))
     for rate in (1e-3, 1e-4):  # then a smaller step: twin-critic minimum biases noise low
-        for group in controller.model.critic.optimizer.param_groups:
-            group["lr"] = rate
-        controller.update(1_500)
+        controller.critic_optimizer.lr = rate
+        for _ in range(1_500):
+            controller.update()
     starts = np.array([[-0.9], [-0.4], [0.0], [0.5], [1.0]], dtype=np.float32)
-    estimate = controller.value(starts)
+    estimate = controller.value(starts, np.zeros(len(starts), dtype=np.int64))
     soft, plain = monte_carlo(controller, starts, rollouts=2_000)
     print("soft value", estimate, "Monte Carlo soft", soft, "plain", plain)
     # Within 10% of the largest return: the minimum over SAC's twin critics biases the critic
@@ -77,63 +79,71 @@ def test_soft_value_matches_monte_carlo_returns_of_a_fixed_policy():
 
 @pytest.mark.parametrize("ent_coef", ["auto_0.01", 0.1])
 def test_gradient_steps_match_sb3_sac_train_on_the_same_minibatches(ent_coef, random_replay):
-    """Five steps of SACUpdate against stock SB3 (its own, unfused Adam) on the same
-    minibatches and action noise; a large learning rate so that differences would show."""
+    """Five steps of the stacked learner (one seed) against stock SB3 (its own, unfused Adam)
+    on the same minibatches and action noise; a large learning rate so that differences would
+    show. SB3 draws its two noise tensors per step from the global generator in the order the
+    learner draws them from its own, so seeding both alike gives the same noise."""
     rng = np.random.default_rng(1)
     obs_space = gym.spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
     act_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-    n = 512
+    n, seed = 512, 3
     rows = random_replay(rng, n, obs_dim=5, done_rate=0.1)
     sac = {"batch_size": 64, "learning_rate": 1e-2, "ent_coef": ent_coef}
-    ours = SACController(obs_space, act_space, sac, seed=3)
+    ours = SACController(obs_space, act_space, sac, seeds=[seed])
     reference = SAC(
         "MlpPolicy",
         _SpacesEnv(obs_space, act_space),
         learning_starts=0,
-        seed=3,
+        seed=seed,
         device="cpu",
         **(SAC_DEFAULTS | sac),
     )
     reference.set_logger(configure(None, [""]))
-    assert all(
-        th.equal(v, reference.policy.state_dict()[k]) for k, v in ours.policy.state_dict().items()
-    )
-    for buffer in (ours.buffer, reference.replay_buffer):
-        _extend(buffer, rows)
-    batches = [th.as_tensor(rng.integers(0, n, 64)) for _ in range(5)]
-    ours.update.sample = lambda size: [a[batches[ours.update._steps]] for a in ours.update._arrays]
+    ours.store(rows)
+    buffer = reference.replay_buffer
+    for name, column in [
+        ("observations", rows.obs),
+        ("next_observations", rows.next_obs),
+        ("actions", rows.actions),
+        ("rewards", rows.rewards),
+        ("dones", rows.dones),
+    ]:
+        getattr(buffer, name)[:n, 0] = column
+    buffer.pos = n
+    indices = th.Generator().manual_seed(seed)  # the learner's minibatch stream
 
     def sb3_sample(size: int, env=None):
-        index = batches[reference._n_updates].numpy()
+        index = th.randint(n, (size,), generator=indices).numpy()
         return reference.replay_buffer._get_samples(index)
 
     reference.replay_buffer.sample = sb3_sample
-    names = ("actor", "critic", "critic_target")
-    start = {name: deepcopy(getattr(ours.model, name).state_dict()) for name in names}
-    for step in range(5):
-        th.manual_seed(step)  # the same action noise for both
-        ours.update(1)
-        th.manual_seed(step)
+    start = ours.actor.flat.detach().clone(), ours.critic.flat.detach().clone()
+    th.manual_seed(seed + 2**48)  # the learner's noise stream
+    for _ in range(5):
+        ours.update()
         reference.train(gradient_steps=1, batch_size=64)
-    for name in names:
-        mine = getattr(ours.model, name).state_dict()
-        theirs = getattr(reference, name).state_dict()
-        for key, value in mine.items():
-            assert not th.equal(value, start[name][key]), f"{name}.{key} did not train"
-            th.testing.assert_close(value, theirs[key], rtol=1e-4, atol=1e-5)
+    trained = SACController(obs_space, act_space, sac, seeds=[seed])
+    trained.actor.load(0, 0, _actor_linears(reference.actor))
+    for c, q in enumerate(reference.critic.q_networks):
+        trained.critic.load(0, c, _linears(q))
+    for mine, theirs, before in [
+        (ours.actor.flat, trained.actor.flat, start[0]),
+        (ours.critic.flat, trained.critic.flat, start[1]),
+    ]:
+        assert (mine != before).float().mean() > 0.9, "did not train"
+        th.testing.assert_close(mine, theirs, rtol=1e-4, atol=1e-5)
     if ent_coef == "auto_0.01":
-        th.testing.assert_close(ours.model.log_ent_coef, reference.log_ent_coef)
+        th.testing.assert_close(ours.log_alpha, reference.log_ent_coef)
 
 
 def test_minibatches_come_from_the_filled_part_of_a_wrapped_buffer():
-    controller = SACController(SPACE, SPACE, {"buffer_size": 8, "batch_size": 4096}, seed=0)
-    update = controller.update
+    controller = SACController(SPACE, SPACE, {"buffer_size": 8, "batch_size": 4096}, seeds=[0])
     obs = np.arange(5, dtype=np.float32).reshape(-1, 1)
-    _extend(controller.buffer, Replay(obs, obs, obs[:, 0], obs, np.zeros(5)))
-    assert set(update.sample(4096)[0][:, 0].tolist()) == {0, 1, 2, 3, 4}
+    controller.store(replay(obs, obs, obs[:, 0], obs, np.zeros(5)))
+    assert set(controller.sample()[0][0, :, 0].tolist()) == {0, 1, 2, 3, 4}
     more = np.arange(5, 12, dtype=np.float32).reshape(-1, 1)  # wraps: 12 rows into 8 slots
-    _extend(controller.buffer, Replay(more, more, more[:, 0], more, np.zeros(7)))
-    assert set(update.sample(4096)[0][:, 0].tolist()) == set(range(4, 12))
+    controller.store(replay(more, more, more[:, 0], more, np.zeros(7)))
+    assert set(controller.sample()[0][0, :, 0].tolist()) == set(range(4, 12))
 
 
 @pytest.mark.parametrize(
@@ -147,18 +157,18 @@ def test_minibatches_come_from_the_filled_part_of_a_wrapped_buffer():
 )
 def test_settings_the_update_does_not_cover_are_rejected(setting, message):
     with pytest.raises(SpecError, match=message):
-        SACController(SPACE, SPACE, setting, seed=0)
+        SACController(SPACE, SPACE, setting, seeds=[0])
 
 
 def test_replay_writes_wrap_around_like_add():
-    controller = SACController(SPACE, SPACE, {"buffer_size": 5}, seed=0)
+    controller = SACController(SPACE, SPACE, {"buffer_size": 5}, seeds=[0])
     for start in (0, 3):
         obs = np.arange(start, start + 3, dtype=np.float32).reshape(-1, 1)
-        _extend(controller.buffer, Replay(obs, obs, obs[:, 0], obs + 0.5, np.zeros(3)))
-    buffer = controller.buffer
-    assert buffer.full and buffer.pos == 1
-    assert buffer.observations[:, 0, 0].tolist() == [5, 1, 2, 3, 4]
-    assert buffer.next_observations[:, 0, 0].tolist() == [5.5, 1.5, 2.5, 3.5, 4.5]
+        controller.store(replay(obs, obs, obs[:, 0], obs + 0.5, np.zeros(3)))
+    obs, _, _, next_obs, _ = controller.transitions(0)
+    assert controller.size[0] == 5 and controller._pos[0] == 1
+    assert obs[:, 0].tolist() == [5, 1, 2, 3, 4]
+    assert next_obs[:, 0].tolist() == [5.5, 1.5, 2.5, 3.5, 4.5]
 
 
 def test_cooperative_critic_needs_sac():

@@ -11,7 +11,7 @@ import torch as th
 from btbench import registry
 from btbench.cli import main
 from btbench.errors import SpecError
-from btbench.sb3.learners import GivenController, PPOController
+from btbench.sb3.learners import GivenController, PPOController, SeedGroup
 from btbench.sb3.stream import SharedStream
 from btbench.sb3.train import Budget, TrainingDiverged, train
 from btbench.storage import complete_runs
@@ -28,8 +28,8 @@ def stream_from(agent, velocity, boundary):
     core_probe = TASK.make_batch(1)
     spaces = (core_probe.observation_space, core_probe.action_space)
     controllers = {
-        0: GivenController(constant((-1.0, 0.0)), *spaces, {}, 0),
-        1: GivenController(constant((1.0, 0.0)), *spaces, {}, 1),
+        r: SeedGroup(lambda s, a=action: GivenController(constant(a), *spaces, {}, s), [r])
+        for r, action in enumerate([(-1.0, 0.0), (1.0, 0.0)])
     }
     stream = SharedStream(
         TASK,
@@ -40,7 +40,7 @@ def stream_from(agent, velocity, boundary):
         ).copy(),
         boundary_value=boundary,
         n_envs=1,
-        seed=0,
+        seeds=[0],
     )
     stream.obs = stream.core.place([0], agent, (0.0, 0.0), velocity)
     return stream, controllers
@@ -48,18 +48,20 @@ def stream_from(agent, velocity, boundary):
 
 def test_forward_crossing_ends_the_region_episode_with_the_boundary_value():
     stream, _ = stream_from(
-        (1.02, 0.3), (-2.0, 0.0), boundary=lambda r, obs: np.full(len(obs), 5.0)
+        (1.02, 0.3), (-2.0, 0.0), boundary=lambda r, obs, members: np.full(len(obs), 5.0)
     )
     assert TASK.region_of(stream.obs).tolist() == [0]
     batches = stream.collect(1)
     assert TASK.region_of(stream.obs).tolist() == [1]
     # Terminated: the return is exactly r + v_plus, with nothing bootstrapped after it.
     assert batches[0].returns.tolist() == pytest.approx([-0.001 + 5.0])
-    assert stream.log.region_episodes[-1][1] == 0
+    assert stream.log.region_episodes[-1][2] == 0  # (member, step, region, ...)
 
 
 def test_backward_crossing_ends_the_region_episode_with_the_failure_reward():
-    stream, _ = stream_from((0.9, 0.3), (2.5, 0.0), boundary=lambda r, obs: np.zeros(len(obs)))
+    stream, _ = stream_from(
+        (0.9, 0.3), (2.5, 0.0), boundary=lambda r, obs, members: np.zeros(len(obs))
+    )
     assert TASK.region_of(stream.obs).tolist() == [1]
     batches = stream.collect(1)
     assert TASK.region_of(stream.obs).tolist() == [0]
@@ -68,14 +70,14 @@ def test_backward_crossing_ends_the_region_episode_with_the_failure_reward():
 
 def test_staying_in_a_region_bootstraps_from_its_own_value():
     stream, controllers = stream_from(
-        (1.2, 0.5), (0.0, 0.0), boundary=lambda r, obs: 0.0 * obs[:, 0]
+        (1.2, 0.5), (0.0, 0.0), boundary=lambda r, obs, members: 0.0 * obs[:, 0]
     )
     before = stream.obs.copy()
     batches = stream.collect(1)  # a chunk of one step ends: bootstrapped, not terminated
     batch = batches[0]
-    expected = -0.001 + TASK.gamma * controllers[0].value(stream.obs)[0]
+    expected = -0.001 + TASK.gamma * controllers[0].member(0).value(stream.obs)[0]
     assert batch.returns[0] == pytest.approx(expected, abs=1e-5)
-    assert batch.values[0] == pytest.approx(controllers[0].value(before)[0], abs=1e-6)
+    assert batch.values[0] == pytest.approx(controllers[0].member(0).value(before)[0], abs=1e-6)
 
 
 def test_gsde_exploration_is_per_env_resampled_and_matches_the_log_probability():
@@ -154,7 +156,7 @@ def test_nan_in_a_refined_critic_is_reported(monkeypatch):
     vf = registry.method_class("vf-chained")({"refine_next": True})
     # at the refit that broke it (the second stage's first batch), not one batch later
     first = SMALL.n_steps * SMALL.n_envs
-    with pytest.raises(TrainingDiverged, match=f"region 'push' at step {first}$"):
+    with pytest.raises(TrainingDiverged, match=rf"region 'push' at step {first} \(seed 0\)$"):
         train(TASK, vf, (), SMALL, seed=0, progress=False)
 
 

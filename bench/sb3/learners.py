@@ -3,11 +3,22 @@ critic trained by the PPO value loss alone (the paper's Push (Manual)), and one 
 
 Learners do not run SB3's own `learn()`: the shared stream (stream.py) collects each region's
 transitions, and `train(batch)` hands them to PPO's update through a filled RolloutBuffer.
+
+Seeds of one configuration train together (seed batching): `SeedGroup` holds one controller
+per seed (member) of a region and hands each its own rows. PPO keeps SB3's own update, one
+member after the other: its minibatches are large (1024 rows), so its cost is arithmetic that
+stacking would not save, and SB3's update (gradient clipping by the global norm, its shuffles)
+stays the reference. Each controller keeps a private copy of the global random state (torch's
+and numpy's: SB3 samples actions and shuffles minibatches from them), swapped in around each
+call, so a member draws exactly what it would draw trained alone.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from copy import deepcopy
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import gymnasium as gym
@@ -44,6 +55,7 @@ class Batch:
     log_probs: np.ndarray
     advantages: np.ndarray
     returns: np.ndarray
+    members: np.ndarray  # the seed (member of the group) of each row
 
     def __len__(self) -> int:
         return len(self.obs)
@@ -63,6 +75,7 @@ class Replay:
     rewards: np.ndarray
     next_obs: np.ndarray
     dones: np.ndarray
+    members: np.ndarray  # the seed (member of the group) of each row
 
     def __len__(self) -> int:
         return len(self.obs)
@@ -70,6 +83,96 @@ class Replay:
     @property
     def targets(self) -> np.ndarray:
         return self.rewards
+
+
+def rows_of(batch: Batch | Replay, rows: np.ndarray) -> Batch | Replay:
+    """The batch's rows `rows`, in their order."""
+    return replace(batch, **{f.name: getattr(batch, f.name)[rows] for f in fields(batch)})
+
+
+class PrivateRandom:
+    """A private copy of the global random state (torch, numpy) for `with` blocks."""
+
+    def __init__(self) -> None:
+        self.state = (th.get_rng_state(), np.random.get_state())  # noqa: NPY002
+
+    @contextmanager
+    def active(self) -> Iterator[None]:
+        outside = (th.get_rng_state(), np.random.get_state())  # noqa: NPY002
+        th.set_rng_state(self.state[0])
+        np.random.set_state(self.state[1])  # noqa: NPY002
+        try:
+            yield
+        finally:
+            self.state = (th.get_rng_state(), np.random.get_state())  # noqa: NPY002
+            th.set_rng_state(outside[0])
+            np.random.set_state(outside[1])  # noqa: NPY002
+
+
+class SeedGroup:
+    """One region's controllers for the members of a seed group, side by side (module
+    docstring); the interface the stream and the training loop use, as SACController's."""
+
+    def __init__(self, build: Callable[[int], PPOController], seeds: list[int]) -> None:
+        self.controllers, self.random = [], []
+        for seed in seeds:  # SB3 seeds the global state: each keeps its own as it was built
+            self.controllers.append(build(seed))
+            self.random.append(PrivateRandom())
+        controllers = self.controllers
+        self.k = len(controllers)
+        self.given = controllers[0].given
+        self.on_policy = controllers[0].on_policy
+        self.gamma, self.gae_lambda = controllers[0].gamma, controllers[0].gae_lambda
+        self.alive = np.ones(self.k, dtype=bool)
+
+    def _each(self, members: np.ndarray) -> Iterator[tuple[int, np.ndarray, PPOController]]:
+        for m in np.flatnonzero(self.alive):
+            rows = np.flatnonzero(members == m)
+            if rows.size:
+                with self.random[m].active():
+                    yield m, rows, self.controllers[m]
+
+    def act(
+        self,
+        obs: np.ndarray,
+        members: np.ndarray,
+        envs: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, ...]:
+        shape = self.controllers[0].model.action_space.shape
+        actions = np.zeros((len(obs), *shape), dtype=np.float32)
+        raw, values = actions.copy(), np.zeros(len(obs))
+        log_probs = np.zeros(len(obs), dtype=np.float32)
+        for _, rows, controller in self._each(members):
+            local = None if envs is None else envs[rows]
+            out = controller.act(obs[rows], deterministic=deterministic, envs=local)
+            actions[rows], raw[rows], values[rows], log_probs[rows] = out
+        return actions, raw, values, log_probs
+
+    def value(self, obs: np.ndarray, members: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(obs))
+        for _, rows, controller in self._each(members):
+            out[rows] = controller.value(obs[rows])
+        return out
+
+    def values_all(self, obs: np.ndarray) -> np.ndarray:
+        """(K, N): every member's value of the same N states."""
+        return np.stack([c.value(obs) for c in self.controllers])
+
+    def train(self, batch: Batch, progress_remaining: float) -> None:
+        for _, rows, controller in self._each(batch.members):
+            controller.train(rows_of(batch, rows), progress_remaining)
+
+    def train_value(self, batch: Batch) -> None:
+        for _, rows, controller in self._each(batch.members):
+            controller.train_value(rows_of(batch, rows))
+
+    def finite(self) -> np.ndarray:
+        """(K,) whether each member's parameters are all finite."""
+        return np.array([_finite(c.policy.parameters()) for c in self.controllers])
+
+    def member(self, m: int) -> PPOController:
+        return self.controllers[m]
 
 
 class _SpacesEnv(VecEnv):
@@ -96,7 +199,7 @@ class PPOController:
     def __init__(
         self, observation_space: gym.Space, action_space: gym.Space, ppo: dict[str, Any], seed: int
     ) -> None:
-        params = PPO_DEFAULTS | ppo
+        params = deepcopy(PPO_DEFAULTS | ppo)  # SB3 may write into policy_kwargs
         self.gamma = params["gamma"]
         self.gae_lambda = params["gae_lambda"]
         self.model = PPO(
@@ -209,6 +312,10 @@ class GivenController(PPOController):
 
     def train(self, batch: Batch, progress_remaining: float) -> None:
         self.train_value(batch)
+
+
+def _finite(params: Iterator[th.Tensor]) -> bool:
+    return all(bool(th.isfinite(p).all()) for p in params)
 
 
 def _filled_buffer(model: PPO, batch: Batch) -> RolloutBuffer:

@@ -10,7 +10,7 @@ import pandas as pd
 
 from btbench.method import Method
 from btbench.sb3.evaluate import ComposedPolicy, evaluate
-from btbench.sb3.train import Budget, train
+from btbench.sb3.train import Budget, train_group
 from btbench.task import EnvTask
 
 EVAL_SEED = 1_000_000  # evaluation episodes never share layouts with training streams
@@ -53,10 +53,43 @@ def run(
     algorithm: str = "ppo",
     save_models: bool = False,
 ) -> dict[str, pd.DataFrame]:
-    """Train, evaluate and tabulate one run; the models are written to `folder/models/` only
-    when asked (nothing in btbench reads them back)."""
+    """Train, evaluate and tabulate one run (a seed group of one); the models are written to
+    `folder/models/` only when asked (nothing in btbench reads them back)."""
+    args = (task, method, given, budget_raw, [seed], [folder], algorithm, save_models)
+    (tables,) = run_group(*args)
+    if isinstance(tables, Exception):
+        raise tables
+    return tables
+
+
+def run_group(
+    task: EnvTask,
+    method: Method,
+    given: tuple[str, ...],
+    budget_raw: dict,
+    seeds: list[int],
+    folders: list[Path],
+    algorithm: str = "ppo",
+    save_models: bool = False,
+) -> list[dict[str, pd.DataFrame] | Exception]:
+    """`run` for several seeds of one configuration, trained together (btbench.sb3.train:
+    train_group); one entry per seed, in order: its tables, or the exception that ended that
+    seed (the others go on)."""
     budget = Budget.from_dict(budget_raw)
-    trained = train(task, method, given, budget, seed, algorithm=algorithm)
+    trained = train_group(task, method, given, budget, list(seeds), algorithm=algorithm)
+    out: list[dict[str, pd.DataFrame] | Exception] = []
+    for member, folder in zip(trained, folders, strict=True):
+        if isinstance(member, Exception):
+            out.append(member)
+            continue
+        try:
+            out.append(_tables(task, method, budget, member, folder, save_models, len(seeds)))
+        except Exception as exc:  # noqa: BLE001  one seed's failure is that seed's result
+            out.append(exc)
+    return out
+
+
+def _tables(task, method, budget, trained, folder, save_models, batch) -> dict[str, pd.DataFrame]:
     policy = ComposedPolicy(trained.controllers, trained.regions)
     episodes = evaluate(
         task.make_batch, policy, budget.eval_episodes, EVAL_SEED, slots=task.eval_slots
@@ -70,6 +103,7 @@ def run(
     probes = trained.probes.assign(values=[np.asarray(v) for v in trained.probes["values"]])
     metrics = table2(episodes) | {
         "train_seconds": trained.seconds,
+        "seed_batch": float(batch),
         "steps": float(probes["step"].max()),
     }
     return {

@@ -8,19 +8,25 @@ failure ends it with the task's success or failure reward, and a time-out ends i
 (bootstrapped with the region's value). GAE runs per region over these episodes for an
 on-policy learner (PPO); an off-policy learner (SAC) gets the transitions with `dones` marking
 the ends of its region's episodes.
+
+A seed group (several seeds of one configuration trained together) shares one stream: member
+k owns env slots k * n .. k * n + n - 1, reset from its own seeds, and every row handed to a
+controller carries its member, so each member's episodes are those of its seed alone.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from btbench.sb3.learners import Batch, PPOController, Replay
+from btbench.sb3.learners import Batch, Replay
 from btbench.task import EnvTask
 
-BoundaryValue = Callable[[int, np.ndarray], np.ndarray]  # (region, next obs) -> v_plus
+# (region, next obs, their members) -> v_plus
+BoundaryValue = Callable[[int, np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass
@@ -40,38 +46,45 @@ class _Transitions:
 class StreamLog:
     """What the stream saw: finished region episodes and finished task episodes."""
 
-    region_episodes: list[tuple[int, int, float, int]] = field(default_factory=list)
-    task_episodes: list[tuple[int, float, int, bool, bool]] = field(default_factory=list)
+    # (member, step, region, return, length)
+    region_episodes: list[tuple[int, int, int, float, int]] = field(default_factory=list)
+    # (member, step, return, length, success, failure)
+    task_episodes: list[tuple[int, int, float, int, bool, bool]] = field(default_factory=list)
 
 
 class SharedStream:
-    """`n` full-task episodes stepped together; `collect` runs one chunk and returns per-region
-    batches. `regions` maps observations to region indices (all zeros for a single policy)."""
+    """`n` full-task episodes per member stepped together; `collect` runs one chunk and returns
+    per-region batches. `regions` maps observations to region indices (all zeros for a single
+    policy); `steps` counts env steps per member."""
 
     def __init__(
         self,
         task: EnvTask,
-        controllers: dict[int, PPOController],
+        controllers: dict[int, Any],
         regions: Callable[[np.ndarray], np.ndarray],
         rewards: Callable[[int, dict, np.ndarray], np.ndarray],
         boundary_value: BoundaryValue,
         n_envs: int,
-        seed: int,
+        seeds: list[int],
     ) -> None:
         self.task = task
         self.controllers = controllers
         self.regions = regions
         self.rewards = rewards
         self.boundary_value = boundary_value
-        self.core = task.make_batch(n_envs)
-        self.n = n_envs
-        self.obs = self.core.reset(np.arange(n_envs), [seed * 100_003 + i for i in range(n_envs)])
+        self.per_member = n_envs
+        self.n = n = n_envs * len(seeds)
+        self.members = np.repeat(np.arange(len(seeds)), n_envs)
+        self.envs = np.tile(np.arange(n_envs), len(seeds))  # a member's own env index
+        self.core = task.make_batch(n)
+        starts = [seed * 100_003 + i for seed in seeds for i in range(n_envs)]
+        self.obs = self.core.reset(np.arange(n), starts)
         self.steps = 0
         self.log = StreamLog()
-        self._region_return = np.zeros(n_envs)
-        self._region_length = np.zeros(n_envs, dtype=np.int64)
-        self._task_return = np.zeros(n_envs)
-        self._task_length = np.zeros(n_envs, dtype=np.int64)
+        self._region_return = np.zeros(n)
+        self._region_length = np.zeros(n, dtype=np.int64)
+        self._task_return = np.zeros(n)
+        self._task_length = np.zeros(n, dtype=np.int64)
 
     @property
     def obs(self) -> np.ndarray:
@@ -93,7 +106,8 @@ class SharedStream:
             for r, controller in self.controllers.items():
                 idx = np.flatnonzero(region == r)
                 if idx.size:
-                    env_actions, raw, values, log_probs = controller.act(obs[idx], envs=idx)
+                    member, env = self.members[idx], self.envs[idx]
+                    env_actions, raw, values, log_probs = controller.act(obs[idx], member, env)
                     actions[idx] = env_actions
                     acted[r] = (idx, raw, values, log_probs)
             next_obs, task_reward, terminated, truncated, info = self.core.step(actions)
@@ -105,8 +119,10 @@ class SharedStream:
                 crossed = ~terminated[idx] & (nr != r)
                 forward = crossed & ((nr > r) | (nr < 0))
                 backward = crossed & (nr >= 0) & (nr < r)
+                member = self.members[idx]
                 if forward.any():
-                    reward[forward] += self.boundary_value(r, next_obs[idx[forward]])
+                    ahead = idx[forward]
+                    reward[forward] += self.boundary_value(r, next_obs[ahead], self.members[ahead])
                 reward[backward] += self.task.failure_reward
                 ends = terminated[idx] | crossed
                 end = ends | truncated[idx] | (t == n_steps - 1)
@@ -114,18 +130,20 @@ class SharedStream:
                     next_values = np.zeros(idx.size)
                     live = ~ends
                     if live.any():
-                        next_values[live] = self.controllers[r].value(next_obs[idx[live]])
-                    columns = (values, log_probs, next_values, ends, end, idx)
+                        on = idx[live]
+                        next_values[live] = self.controllers[r].value(next_obs[on], member[live])
+                    columns = (values, log_probs, next_values, ends, end, idx, member)
                     store[r].add(obs[idx], raw, reward, *columns)
                 else:
-                    store[r].add(obs[idx], raw, reward, next_obs[idx], ends)
+                    store[r].add(obs[idx], raw, reward, next_obs[idx], ends, member)
                 self._region_return[idx] += reward
                 self._region_length[idx] += 1
                 finished = idx[ends | truncated[idx]]
                 for i in finished:
                     self.log.region_episodes.append(
                         (
-                            self.steps + t,
+                            int(self.members[i]),
+                            self.steps + t * self.per_member,
                             r,
                             float(self._region_return[i]),
                             int(self._region_length[i]),
@@ -138,7 +156,8 @@ class SharedStream:
             for i in np.flatnonzero(done):
                 self.log.task_episodes.append(
                     (
-                        self.steps + t,
+                        int(self.members[i]),
+                        self.steps + t * self.per_member,
                         float(self._task_return[i]),
                         int(self._task_length[i]),
                         bool(info["is_success"][i]),
@@ -152,16 +171,16 @@ class SharedStream:
                 next_obs = self.core.observe()
                 next_region[done] = self.regions(next_obs[done])
             self._obs, self._region = next_obs, next_region
-        self.steps += n_steps * self.n
+        self.steps += n_steps * self.per_member
         return {r: self._batch(r, store[r]) for r in self.controllers if len(store[r])}
 
     def _batch(self, region: int, transitions: _Transitions) -> Batch | Replay:
         controller = self.controllers[region]
         columns = [np.concatenate(c) for c in zip(*transitions.parts, strict=True)]
         if not controller.on_policy:
-            obs, actions, reward, next_obs, ends = columns
-            return Replay(obs, actions, reward, next_obs, ends.astype(np.float32))
-        obs, raw, reward, values, log_probs, next_values, ends, end, env = columns
+            obs, actions, reward, next_obs, ends, members = columns
+            return Replay(obs, actions, reward, next_obs, ends.astype(np.float32), members)
+        obs, raw, reward, values, log_probs, next_values, ends, end, env, members = columns
         step = np.concatenate([np.full(len(p[0]), k) for k, p in enumerate(transitions.parts)])
         order = np.lexsort((step, env))  # each env's transitions in time order
         gamma, lam = controller.gamma, controller.gae_lambda
@@ -178,4 +197,5 @@ class SharedStream:
             log_probs=log_probs,
             advantages=advantages,
             returns=advantages + values,
+            members=members,
         )

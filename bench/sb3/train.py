@@ -24,16 +24,13 @@ from tqdm import tqdm
 from btbench.errors import BtbenchError, SpecError
 from btbench.method import Method
 from btbench.sb3.budget import Budget
-from btbench.sb3.cooperative import make_cooperative
-from btbench.sb3.evaluate import ComposedPolicy
-from btbench.sb3.learners import GivenController, PPOController
+from btbench.sb3.learners import GivenController, PPOController, SeedGroup
 from btbench.sb3.sac import SACController
 from btbench.sb3.stream import SharedStream
 from btbench.suite import ALGORITHMS
 from btbench.task import EnvTask
 
 LEARN, HELPER, FROZEN = "learn", "helper", "frozen"
-Controller = PPOController | SACController
 
 
 class TrainingDiverged(BtbenchError):
@@ -63,12 +60,12 @@ def plan(method: Method, task: EnvTask, given: dict, budget: Budget) -> list[Sta
 
 @dataclass
 class Trained:
-    controllers: dict[int, Controller]
+    controllers: dict[int, Any]  # region -> the member's controller (acts, values, saves)
     regions: Any  # obs -> region index
     curves: pd.DataFrame
     episodes: pd.DataFrame  # full-task episodes seen in training
     probes: pd.DataFrame  # value estimates on the probe states at each checkpoint
-    seconds: float
+    seconds: float  # the group's training time (shared by its members)
 
 
 def train(
@@ -80,12 +77,29 @@ def train(
     progress: bool = True,
     algorithm: str = "ppo",
 ) -> Trained:
+    """Train one seed (a group of one); a diverged run raises TrainingDiverged."""
+    (trained,) = train_group(task, method, given_names, budget, [seed], progress, algorithm)
+    if isinstance(trained, Exception):
+        raise trained
+    return trained
+
+
+def train_group(
+    task: EnvTask,
+    method: Method,
+    given_names: tuple[str, ...],
+    budget: Budget,
+    seeds: list[int],
+    progress: bool = True,
+    algorithm: str = "ppo",
+) -> list[Trained | TrainingDiverged]:
+    """Train the seeds of one configuration together (one stream, stacked learners); per seed,
+    in order, what it learned or the TrainingDiverged that ended it (the others go on)."""
     if algorithm not in ALGORITHMS:
         raise SpecError(f"unknown algorithm {algorithm!r}; one of {list(ALGORITHMS)}")
     eta = method.cooperative_weight()
     if eta is not None and algorithm != "sac":
         raise SpecError(f"{method.name} blends Q critics: it needs algorithm 'sac'")
-    th.manual_seed(seed)
     given = task.given(given_names)
     stages = plan(method, task, given, budget)
     later_learned = [r for r in range(1, task.n_regions) if r not in given]
@@ -100,26 +114,29 @@ def train(
     ppo = budget.ppo | {"gamma": task.gamma}
     sac = budget.sac | {"gamma": task.gamma}
 
-    def new(region: int, stage_index: int) -> Controller:
-        controller_seed = seed * 1000 + stage_index * 10 + region
+    def new(region: int, stage_index: int) -> Any:
+        members = [seed * 1000 + stage_index * 10 + region for seed in seeds]
         if region in given:  # policy evaluation by a V critic, whatever the algorithm
-            return GivenController(given[region], *spaces, ppo, controller_seed)
+            controller = given[region]
+            return SeedGroup(lambda s: GivenController(controller, *spaces, ppo, s), members)
         if algorithm == "sac":
-            return SACController(*spaces, sac, controller_seed)
-        return PPOController(*spaces, ppo, controller_seed)
+            return SACController(*spaces, sac, members)
+        return SeedGroup(lambda s: PPOController(*spaces, ppo, s), members)
 
     regions = _single_region if method.monolithic else task.region_of
-    final: dict[int, Controller] = {}
+    final: dict[int, Any] = {}
     probes_obs = task.probe_observations()
     total = sum(s.steps for s in stages)
     every = max(total // max(budget.checkpoints, 1), 1)
     curves, episodes, probes = [], [], []
+    diverged: dict[int, TrainingDiverged] = {}
     done_steps = 0
     next_probe = every
     t0 = time.perf_counter()
+    where = f" (seeds {', '.join(map(str, seeds))})" if len(seeds) > 1 else ""
     bar = tqdm(
         total=total,
-        desc=f"{task.name} {method.name}",
+        desc=f"{task.name} {method.name}{where}",
         unit="step",
         disable=not progress,
         leave=False,
@@ -129,52 +146,108 @@ def train(
             r: final[r] if role == FROZEN else new(r, stage_index)
             for r, role in stage.roles.items()
         }
+        for controller in controllers.values():
+            controller.alive[list(diverged)] = False
         learning = {r for r, role in stage.roles.items() if role != FROZEN}
         evaluating = _refined(method, stage.roles, controllers)
         if eta is not None:
             _cooperate(task, method, controllers, eta)
-        composed = ComposedPolicy(controllers, regions)
         stream = SharedStream(
             task,
             controllers,
             regions,
             rewards=_rewards(task, method.monolithic),
-            boundary_value=_boundary(task, method, stage.roles, composed),
+            boundary_value=_boundary(task, method, stage.roles, controllers, regions),
             n_envs=budget.n_envs,
-            seed=seed * 7919 + stage_index,
+            seeds=[seed * 7919 + stage_index for seed in seeds],
         )
         chunk = budget.n_steps * budget.n_envs
-        while stream.steps < stage.steps:
+        while stream.steps < stage.steps and len(diverged) < len(seeds):
             batches = stream.collect(budget.n_steps)
             remaining = 1.0 - stream.steps / stage.steps
-            for r in learning & set(batches):
-                _check_finite(batches[r].targets, task, r, stream.steps)
-                controllers[r].train(batches[r], max(remaining, 0.0))
-                _check_finite(_parameters(controllers[r]), task, r, stream.steps)
-            for r in evaluating & set(batches):
-                _check_finite(batches[r].targets, task, r, stream.steps)
-                controllers[r].train_value(batches[r])
-                _check_finite(_parameters(controllers[r]), task, r, stream.steps)
+            for r in sorted((learning | evaluating) & set(batches)):
+                check = _Divergence(task, r, stream.steps, seeds, diverged, controllers)
+                check.rows(batches[r])
+                if r in learning:
+                    controllers[r].train(batches[r], max(remaining, 0.0))
+                else:
+                    controllers[r].train_value(batches[r])
+                check.parameters(controllers[r])
             done_steps += chunk
             bar.update(chunk)
             while done_steps >= next_probe:
-                values = composed.value(probes_obs)
-                probes.append({"step": done_steps, "stage": stage_index, "values": values})
+                values = _values_all(controllers, regions, probes_obs, len(seeds))
+                probes.append((done_steps, stage_index, values))
                 next_probe += every
         for r, role in stage.roles.items():
             if role == LEARN:
                 final[r] = controllers[r]
-        curves.append(_region_curve(stream, task, method, stage_index, done_steps - stream.steps))
-        episodes.append(_episode_curve(stream, stage_index, done_steps - stream.steps))
+        offset = done_steps - stream.steps
+        curves.append(_region_curve(stream, task, method, stage_index, offset))
+        episodes.append(_episode_curve(stream, stage_index, offset))
     bar.close()
-    return Trained(
-        controllers=final,
-        regions=regions,
-        curves=pd.concat(curves, ignore_index=True),
-        episodes=pd.concat(episodes, ignore_index=True),
-        probes=pd.DataFrame(probes),
-        seconds=time.perf_counter() - t0,
-    )
+    seconds = time.perf_counter() - t0
+    curves, episodes = pd.concat(curves, ignore_index=True), pd.concat(episodes, ignore_index=True)
+    out: list[Trained | TrainingDiverged] = []
+    for m in range(len(seeds)):
+        if m in diverged:
+            out.append(diverged[m])
+            continue
+        rows = [{"step": s, "stage": g, "values": v[m]} for s, g, v in probes]
+        out.append(
+            Trained(
+                controllers={r: c.member(m) for r, c in final.items()},
+                regions=regions,
+                curves=_member(curves, m),
+                episodes=_member(episodes, m),
+                probes=pd.DataFrame(rows, columns=["step", "stage", "values"]),
+                seconds=seconds,
+            )
+        )
+    return out
+
+
+class _Divergence:
+    """NaN / inf checks of one region's update, per member: a member whose rows or parameters
+    are not finite ends with TrainingDiverged (naming its seed) and stops acting and learning."""
+
+    def __init__(self, task, region, step, seeds, diverged, controllers) -> None:
+        self.task, self.region, self.step, self.seeds = task, region, step, seeds
+        self.diverged, self.controllers = diverged, controllers
+
+    def rows(self, batch: Any) -> None:
+        bad = ~np.isfinite(batch.targets)
+        for m in np.unique(batch.members[bad]):
+            self._end(int(m))
+
+    def parameters(self, controller: Any) -> None:
+        for m in np.flatnonzero(~controller.finite() & controller.alive):
+            self._end(int(m))
+
+    def _end(self, m: int) -> None:
+        if m in self.diverged:
+            return
+        self.diverged[m] = TrainingDiverged(
+            f"NaN or inf in training of {self.task.name} region "
+            f"{self.task.region_order[self.region]!r} at step {self.step} (seed {self.seeds[m]})"
+        )
+        for controller in self.controllers.values():
+            controller.alive[m] = False
+
+
+def _values_all(controllers: dict, regions: Any, obs: np.ndarray, k: int) -> np.ndarray:
+    """(K, N): each member's composed value estimate (V_config) of the same N states."""
+    out = np.zeros((k, len(obs)), dtype=np.float32)
+    region = regions(obs)
+    for r, controller in controllers.items():
+        pick = np.flatnonzero(region == r)
+        if pick.size:
+            out[:, pick] = controller.values_all(obs[pick])
+    return out
+
+
+def _member(frame: pd.DataFrame, m: int) -> pd.DataFrame:
+    return frame[frame["member"] == m].drop(columns="member").reset_index(drop=True)
 
 
 def _cooperate(task: EnvTask, method: Method, controllers: dict, eta: float) -> None:
@@ -197,7 +270,7 @@ def _cooperate(task: EnvTask, method: Method, controllers: dict, eta: float) -> 
             def where(obs: th.Tensor, region: int = region) -> th.Tensor:
                 return th.as_tensor(task.boundary_distance(region, obs.numpy()) < within)
 
-        make_cooperative(own.model, nxt.policy.critic, eta, where)
+        own.cooperate(nxt, eta, where)
 
 
 def _refined(method: Method, roles: dict, controllers: dict) -> set[int]:
@@ -227,16 +300,23 @@ def _rewards(task: EnvTask, monolithic: bool):
     return rewards
 
 
-def _boundary(task: EnvTask, method: Method, roles: dict, composed: ComposedPolicy):
+def _boundary(task: EnvTask, method: Method, roles: dict, controllers: dict, regions: Any):
     """v_plus of a forward crossing out of each region, by the method's rule (local helpers
-    always use the local completion reward); next values come from the region containing s'."""
+    always use the local completion reward); next values come from the region containing s',
+    under the same member's controllers."""
 
-    def value(region: int, next_obs: np.ndarray) -> np.ndarray:
+    def value(region: int, next_obs: np.ndarray, members: np.ndarray) -> np.ndarray:
         if roles.get(region) == HELPER:
             return np.full(len(next_obs), task.local_completion_reward)
 
         def next_value() -> np.ndarray:
-            return task.gamma * composed.value(next_obs)
+            out = np.zeros(len(next_obs))
+            inside = regions(next_obs)
+            for r, controller in controllers.items():
+                pick = np.flatnonzero(inside == r)
+                if pick.size:
+                    out[pick] = controller.value(next_obs[pick], members[pick])
+            return task.gamma * out
 
         v = method.boundary_value(task.local_completion_reward, next_value)
         return np.broadcast_to(np.asarray(v, dtype=np.float64), (len(next_obs),)).copy()
@@ -244,30 +324,27 @@ def _boundary(task: EnvTask, method: Method, roles: dict, composed: ComposedPoli
     return value
 
 
-def _parameters(controller: Controller) -> np.ndarray:
-    return np.concatenate([p.detach().numpy().ravel() for p in controller.policy.parameters()])
-
-
-def _check_finite(values: np.ndarray, task: EnvTask, region: int, step: int) -> None:
-    if not np.isfinite(values).all():
-        raise TrainingDiverged(
-            f"NaN or inf in training of {task.name} region {task.region_order[region]!r} "
-            f"at step {step}"
-        )
-
-
 def _region_curve(stream, task, method, stage: int, offset: int) -> pd.DataFrame:
     names = ("single",) if method.monolithic else task.region_order
     rows = [
-        {"step": offset + s, "stage": stage, "region": names[r], "return": ret, "length": n}
-        for s, r, ret, n in stream.log.region_episodes
+        {
+            "member": m,
+            "step": offset + s,
+            "stage": stage,
+            "region": names[r],
+            "return": ret,
+            "length": n,
+        }
+        for m, s, r, ret, n in stream.log.region_episodes
     ]
-    return pd.DataFrame(rows, columns=["step", "stage", "region", "return", "length"])
+    columns = ["member", "step", "stage", "region", "return", "length"]
+    return pd.DataFrame(rows, columns=columns)
 
 
 def _episode_curve(stream, stage: int, offset: int) -> pd.DataFrame:
     rows = [
         {
+            "member": m,
             "step": offset + s,
             "stage": stage,
             "return": ret,
@@ -275,6 +352,7 @@ def _episode_curve(stream, stage: int, offset: int) -> pd.DataFrame:
             "success": ok,
             "failure": bad,
         }
-        for s, ret, n, ok, bad in stream.log.task_episodes
+        for m, s, ret, n, ok, bad in stream.log.task_episodes
     ]
-    return pd.DataFrame(rows, columns=["step", "stage", "return", "length", "success", "failure"])
+    columns = ["member", "step", "stage", "return", "length", "success", "failure"]
+    return pd.DataFrame(rows, columns=columns)

@@ -1,0 +1,151 @@
+"""Networks and optimizers of several seeds stacked along a leading axis (seed batching).
+
+K seeds' copies of one MLP live in one flat leaf tensor of shape (K, copies * P); a forward
+pass is one `torch.baddbmm` per layer over the stacked weights, so one op serves every seed
+(small networks on a CPU are per-op-overhead bound, so K seeds cost little more than one).
+Seeds never mix: each output row of seed k depends on seed k's weights and inputs only, and
+the losses are summed over seeds, so each seed's gradient is its own loss's gradient.
+
+`StackedAdam` is Adam (Kingma & Ba 2015, PyTorch's formulation) with one step count per seed,
+so a seed can skip a step (a warming-up or finished seed, a diverged one) without its moments
+or bias correction moving.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch as th
+from torch import nn
+
+
+@dataclass(frozen=True)
+class _Layer:
+    weight: int  # offset of the (in, out) weight in a copy's flat parameters
+    bias: int
+    fan_in: int
+    fan_out: int
+
+
+class StackedMLP:
+    """`copies` MLPs per seed (SAC's twin critics: 2), ReLU between layers, none after the last;
+    seed k's copy c is row k * copies + c of `flat.view(-1, P)`."""
+
+    def __init__(self, sizes: list[int], seeds: int, copies: int = 1) -> None:
+        self.sizes, self.seeds, self.copies = list(sizes), seeds, copies
+        layers, offset = [], 0
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+            layers.append(_Layer(offset, offset + fan_in * fan_out, fan_in, fan_out))
+            offset += fan_in * fan_out + fan_out
+        self.layers, self.size = layers, offset
+        self._pieces = [n for a in layers for n in (a.fan_in * a.fan_out, a.fan_out)]
+        self.flat = th.zeros(seeds, copies * offset, requires_grad=True)
+
+    def forward(self, x: th.Tensor, flat: th.Tensor | None = None) -> th.Tensor:
+        """(K * copies, B, in) -> (K * copies, B, out); `flat` stands in for the parameters
+        (e.g. detached ones)."""
+        params = (self.flat if flat is None else flat).view(-1, self.size)
+        # One split, not a slice per tensor: its backward is one concatenation of the gradients.
+        pieces = params.split(self._pieces, dim=1)
+        for i, layer in enumerate(self.layers):
+            w = pieces[2 * i].view(-1, layer.fan_in, layer.fan_out)
+            x = th.baddbmm(pieces[2 * i + 1].unsqueeze(1), x, w)
+            if i < len(self.layers) - 1:
+                x = x.relu_()  # in place: baddbmm's backward does not read its output
+        return x
+
+    def load(self, seed: int, copy: int, linears: list[nn.Linear]) -> None:
+        """Copy the weights of a torch MLP (its Linear layers in order) into one slot."""
+        self._check(linears)
+        with th.no_grad():
+            row = self.flat[seed].view(self.copies, self.size)[copy]
+            for layer, linear in zip(self.layers, linears, strict=True):
+                row[layer.weight : layer.bias] = linear.weight.T.reshape(-1)
+                row[layer.bias : layer.bias + layer.fan_out] = linear.bias
+
+    def store(self, seed: int, copy: int, linears: list[nn.Linear]) -> None:
+        """The inverse of `load`: write one slot's weights into a torch MLP."""
+        self._check(linears)
+        with th.no_grad():
+            row = self.flat[seed].view(self.copies, self.size)[copy]
+            for layer, linear in zip(self.layers, linears, strict=True):
+                weight = row[layer.weight : layer.bias].view(layer.fan_in, layer.fan_out)
+                linear.weight.copy_(weight.T)
+                linear.bias.copy_(row[layer.bias : layer.bias + layer.fan_out])
+
+    def _check(self, linears: list[nn.Linear]) -> None:
+        shapes = [(lin.in_features, lin.out_features) for lin in linears]
+        expected = [(layer.fan_in, layer.fan_out) for layer in self.layers]
+        if shapes != expected:
+            raise ValueError(f"layers {shapes} do not match the stacked MLP's {expected}")
+
+
+class StackedAdam:
+    """Adam over (K, ...) parameters with a step count per seed; `step(active)` moves only the
+    active seeds (a bool tensor of shape (K,); None: all)."""
+
+    def __init__(
+        self,
+        params: list[th.Tensor],
+        lr: float,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
+        self.params, self.lr, self.betas, self.eps = params, lr, betas, eps
+        self.exp_avg = [th.zeros_like(p) for p in params]
+        self.exp_avg_sq = [th.zeros_like(p) for p in params]
+        self.steps = th.zeros(len(params[0]), dtype=th.float64)
+
+    def step(self, active: th.Tensor | None = None) -> None:
+        beta1, beta2 = self.betas
+        if active is None:
+            self.steps += 1
+        else:
+            self.steps += active
+        correction1 = 1.0 - beta1**self.steps
+        correction2 = (1.0 - beta2**self.steps).sqrt()
+        step_size = (self.lr / correction1).float()
+        with th.no_grad():
+            for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq, strict=True):
+                shape = (-1,) + (1,) * (p.dim() - 1)
+                grad = p.grad
+                if active is not None:  # the skipped seeds keep their moments and parameters
+                    m_old, v_old, p_old = m.clone(), v.clone(), p.detach().clone()
+                m.lerp_(grad, 1.0 - beta1)
+                v.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2)
+                denom = (v.sqrt() / correction2.float().view(shape)).add_(self.eps)
+                p.addcdiv_(m * step_size.view(shape), denom, value=-1.0)
+                if active is not None:
+                    keep = active.view(shape)
+                    m.copy_(th.where(keep, m, m_old))
+                    v.copy_(th.where(keep, v, v_old))
+                    p.copy_(th.where(keep, p, p_old))
+
+
+class Members:
+    """Rows of a batch grouped by the seed (member) they belong to, padded to one (K, B, ...)
+    tensor: `pad(x)` places row i at (member[i], position within its member), `unpad(y)` reads
+    the rows back in their original order."""
+
+    def __init__(self, member: np.ndarray, seeds: int) -> None:
+        member = np.asarray(member, dtype=np.int64)
+        self.counts = np.bincount(member, minlength=seeds)
+        order = np.argsort(member, kind="stable")
+        starts = np.concatenate([[0], np.cumsum(self.counts)[:-1]])
+        position = np.empty(len(member), dtype=np.int64)
+        position[order] = np.arange(len(member)) - np.repeat(starts, self.counts)
+        self.member, self.position = member, position
+        self.seeds, self.width = seeds, int(self.counts.max(initial=0))
+        self._index = (th.as_tensor(member), th.as_tensor(position))
+
+    def rows(self, k: int) -> np.ndarray:
+        return np.flatnonzero(self.member == k)
+
+    def pad(self, x: th.Tensor) -> th.Tensor:
+        out = x.new_zeros((self.seeds, self.width, *x.shape[1:]))
+        out[self._index] = x
+        return out
+
+    def unpad(self, y: th.Tensor) -> th.Tensor:
+        return y[self._index]
