@@ -49,6 +49,9 @@ def _run(args: argparse.Namespace) -> int:
             workers=args.workers,
             rerun_stale=args.rerun_stale,
             save_models=args.save_models,
+            seed_batch=args.seed_batch,
+            executor=args.executor,
+            address=args.address,
         )
     except runner.SweepInterrupted as stopped:
         print(f"btbench: {stopped}", file=sys.stderr)
@@ -94,7 +97,30 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--tier", default="smoke", choices=suite.TIERS)
     run.add_argument("--out", help=f"sweep folder (default {DEFAULT_RESULTS}/SUITE); reruns resume")
     run.add_argument(
-        "--workers", type=_positive, default=None, help="parallel runs (default: CPUs)"
+        "--workers",
+        type=_positive,
+        default=None,
+        help="parallel runs or seed groups (default: CPUs; with --address, the cluster's CPUs)",
+    )
+    run.add_argument(
+        "--seed-batch",
+        type=_positive,
+        default=runner.SEED_BATCH,
+        metavar="K",
+        help="train runs that differ only in seed together, K at most (default "
+        f"{runner.SEED_BATCH}; 1: one run at a time)",
+    )
+    run.add_argument(
+        "--executor",
+        default="local",
+        choices=runner.EXECUTORS,
+        help="local: worker processes here; ray: one Ray task per seed group (pip install "
+        '-e ".[ray]")',
+    )
+    run.add_argument(
+        "--address",
+        help="with --executor ray: the Ray cluster to run on (default: a local Ray instance); "
+        "--out must be storage its nodes share",
     )
     run.add_argument(
         "--rerun-stale",

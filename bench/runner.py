@@ -4,14 +4,20 @@ Guarantees:
 - a finished cell (a complete folder with the cell's fingerprint) is skipped, so a stopped
   sweep resumes where it stopped; a complete folder with another fingerprint is stale and stops
   the sweep before anything runs, unless it is asked to redo stale cells;
-- cells run in worker processes, so a crash (even a segfault) fails that run only and a new
-  worker takes over; a worker keeps what it loaded (imports, a task's probe states) for the next;
+- cells that differ only in seed run as one seed group (at most `seed_batch`, on backends with
+  a group function: the learner trains them together), each seed into its own run folder; a
+  seed's error fails that seed only; groups are formed from the cells still to do, so a stopped
+  group resumes its unfinished seeds;
+- groups run in worker processes, so a crash (even a segfault) fails the unpublished runs of
+  that group only and a new worker takes over; a worker keeps what it loaded (imports, a task's
+  probe states) for the next;
 - the worker claims each cell with a lock file under `.claims/` (released by the OS when its
   process dies), so that several `btbench run` on one folder share the work and never run a
   cell twice;
 - SIGINT or SIGTERM stops the sweep within seconds: the runs in flight stay `.partial` (redone
   by the next run), the finished ones are kept.
-The `local` executor runs `workers` cells at once.
+The `local` executor (`local_executor.py`) runs `workers` groups at once in worker processes;
+the `ray` executor (`ray_executor.py`) runs each group as a Ray task, with the same guarantees.
 """
 
 from __future__ import annotations
@@ -20,7 +26,6 @@ import fcntl
 import hashlib
 import importlib
 import json
-import multiprocessing
 import os
 import random
 import signal
@@ -28,10 +33,9 @@ import time
 import traceback
 from collections import deque
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager, suppress
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +49,8 @@ from btbench.storage import (
     COMPLETE,
     FAILED,
     RunWriter,
+    btbench_version,
+    fingerprint,
     git_sha,
     machine,
     manifest_fingerprint,
@@ -57,7 +63,8 @@ SWEEP_FILE = "sweep.json"
 
 
 CLAIMS = ".claims"  # lock files of the cells being run, one per cell
-_GRACE = 2.0  # seconds an idle worker gets to exit at the end of a sweep
+SEED_BATCH = 10  # default seed group size: all seeds of a configuration, at most this many
+EXECUTORS = ("local", "ray")
 
 
 class StaleRunsError(SpecError):
@@ -81,15 +88,31 @@ def _tabular(task: Any, method: Any, cell: Cell, folder: Path, save_models: bool
     return run(task, method, cell.configuration.given)
 
 
-def _sb3(task: Any, method: Any, cell: Cell, folder: Path, save_models: bool) -> dict:
+def _one_thread() -> None:
     import torch
 
+    torch.set_num_threads(1)  # one core per run (or seed group); runs go in parallel instead
+
+
+def _sb3(task: Any, method: Any, cell: Cell, folder: Path, save_models: bool) -> dict:
     from btbench.sb3.run import run
 
-    torch.set_num_threads(1)  # one core per run; runs go in parallel instead
+    _one_thread()
     config = cell.configuration
     algorithm = config.algorithm or "ppo"
     return run(task, method, config.given, cell.budget, cell.seed, folder, algorithm, save_models)
+
+
+def _sb3_group(
+    task: Any, method: Any, cells: list[Cell], folders: list[Path], save_models: bool
+) -> list[dict[str, Any] | Exception]:
+    from btbench.sb3.run import run_group
+
+    _one_thread()
+    config, seeds = cells[0].configuration, [c.seed for c in cells]
+    algorithm = config.algorithm or "ppo"
+    budget = cells[0].budget
+    return run_group(task, method, config.given, budget, seeds, folders, algorithm, save_models)
 
 
 # Imported by the sweep's process before it forks the runs (so each run does not import them
@@ -99,6 +122,10 @@ BACKENDS: dict[str, Callable[[Any, Any, Cell, Path, bool], dict[str, Any]]] = {
     "tabular": _tabular,
     "sb3": _sb3,
 }
+# Backends that train a seed group together: one entry per seed, its tables or its exception.
+GROUP_BACKENDS: dict[
+    str, Callable[[Any, Any, list[Cell], list[Path], bool], list[dict[str, Any] | Exception]]
+] = {"sb3": _sb3_group}
 
 
 @dataclass(frozen=True)
@@ -109,46 +136,119 @@ class CellResult:
     error: str = ""
 
 
-def _manifest(cell: Cell) -> dict[str, Any]:
+def _manifest(cell: Cell, batch: list[int]) -> dict[str, Any]:
     return {
         "config": cell.to_dict(),
         "fingerprint": cell.fingerprint,
         "seed": cell.seed,
+        "seed_batch": batch,  # the seeds trained with this one (not part of its identity)
         "versions": versions(),
         "git_sha": git_sha(),
         "machine": machine() | {"pid": os.getpid()},
     }
 
 
-def execute(cell: Cell, run_dir: Path, save_models: bool = False) -> CellResult:
-    """Run one cell into `run_dir`; failures are recorded in its manifest, never raised."""
-    started = datetime.now(UTC).isoformat()
-    t0 = time.perf_counter()
-    writer = RunWriter(run_dir, _manifest(cell))
+class _Run:
+    """One run folder being written, with its clock: `end` publishes it complete with its
+    tables, or failed with the exception that ended it (or that writing the tables raised)."""
 
-    def timings() -> dict[str, Any]:
+    def __init__(self, cell: Cell, run_dir: Path, batch: list[int]) -> None:
+        self.cell = cell
+        self.started = datetime.now(UTC).isoformat()
+        self.t0 = time.perf_counter()
+        self.writer = RunWriter(run_dir, _manifest(cell, batch))
+
+    def _timings(self) -> dict[str, Any]:
         return {
-            "started": started,
+            "started": self.started,
             "finished": datetime.now(UTC).isoformat(),
-            "seconds": time.perf_counter() - t0,
+            "seconds": time.perf_counter() - self.t0,
         }
 
+    def end(self, outcome: dict[str, Any] | Exception) -> CellResult:
+        if not isinstance(outcome, Exception):
+            try:
+                for name, frame in outcome.items():
+                    self.writer.table(name, frame)
+                self.writer.finish(timings=self._timings())
+                return CellResult(self.cell, COMPLETE, time.perf_counter() - self.t0)
+            except Exception as exc:
+                outcome = exc
+        error = f"{type(outcome).__name__}: {outcome}"
+        trace = "".join(traceback.format_exception(outcome))
+        self.writer.fail(error, timings=self._timings(), traceback=trace)
+        return CellResult(self.cell, FAILED, time.perf_counter() - self.t0, error)
+
+
+def _load(cell: Cell, backends: dict[str, Callable]) -> tuple[Any, Any, Callable]:
+    """The cell's task, method and its backend's function among `backends`, with the global
+    RNGs seeded."""
+    random.seed(cell.seed)
+    np.random.seed(cell.seed)  # noqa: NPY002  plugins may use the legacy global RNG
+    task = registry.task(cell.task)
+    method = registry.method_class(cell.configuration.method)(cell.configuration.params)
+    backend = backends.get(task.backend)
+    if backend is None:
+        raise SpecError(f"task {cell.task!r} needs backend {task.backend!r}, not available")
+    return task, method, backend
+
+
+def execute(cell: Cell, run_dir: Path, save_models: bool = False) -> CellResult:
+    """Run one cell into `run_dir`; failures are recorded in its manifest, never raised."""
+    run = _Run(cell, run_dir, [cell.seed])
     try:
-        random.seed(cell.seed)
-        np.random.seed(cell.seed)  # noqa: NPY002  plugins may use the legacy global RNG
-        task = registry.task(cell.task)
-        method = registry.method_class(cell.configuration.method)(cell.configuration.params)
-        backend = BACKENDS.get(task.backend)
-        if backend is None:
-            raise SpecError(f"task {cell.task!r} needs backend {task.backend!r}, not available")
-        for name, frame in backend(task, method, cell, writer.partial, save_models).items():
-            writer.table(name, frame)
-        writer.finish(timings=timings())
-        return CellResult(cell, COMPLETE, time.perf_counter() - t0)
+        task, method, backend = _load(cell, BACKENDS)
+        outcome = backend(task, method, cell, run.writer.partial, save_models)
     except Exception as exc:
-        error = f"{type(exc).__name__}: {exc}"
-        writer.fail(error, timings=timings(), traceback=traceback.format_exc())
-        return CellResult(cell, FAILED, time.perf_counter() - t0, error)
+        outcome = exc
+    return run.end(outcome)
+
+
+def _batched(cell: Cell) -> bool:
+    """Whether the cell's backend trains seed groups together."""
+    return registry.task(cell.task).backend in GROUP_BACKENDS
+
+
+def execute_group(
+    cells: list[Cell], run_dirs: list[Path], save_models: bool = False
+) -> list[CellResult]:
+    """Run a seed group (cells that differ only in seed) into `run_dirs`, one folder and manifest
+    per seed (its `seed_batch`: the group's seeds); a seed's exception fails that seed alone,
+    one the whole group raised fails every seed. A group of one, or of a backend without a
+    group function, runs cell by cell (`execute`)."""
+    if len(cells) < 2 or not _batched(cells[0]):
+        return [execute(c, d, save_models) for c, d in zip(cells, run_dirs, strict=True)]
+    batch = [c.seed for c in cells]
+    runs = [_Run(c, d, batch) for c, d in zip(cells, run_dirs, strict=True)]
+    try:
+        task, method, group = _load(cells[0], GROUP_BACKENDS)
+        outcomes = list(group(task, method, cells, [r.writer.partial for r in runs], save_models))
+        if len(outcomes) != len(runs):
+            raise RuntimeError(f"the group gave {len(outcomes)} results for {len(runs)} seeds")
+    except Exception as exc:
+        outcomes = [exc] * len(runs)
+    return [run.end(outcome) for run, outcome in zip(runs, outcomes, strict=True)]
+
+
+def seed_groups(cells: list[Cell], size: int = SEED_BATCH) -> list[list[Cell]]:
+    """`cells` as seed groups of at most `size`: cells of one task, configuration and tier with
+    the same seedless fingerprint (they differ only in seed), in the order of their first cell.
+    Cells of a backend without a group function stay alone."""
+    if size < 1:
+        raise SpecError(f"--seed-batch must be at least 1, got {size}")
+    version = btbench_version()
+    groups: list[list[Cell]] = []
+    filling: dict[tuple[str, str, str, str], list[Cell]] = {}
+    for cell in cells:
+        key = (cell.task, cell.configuration.name, cell.tier)
+        key += (fingerprint(cell.to_dict(), version, seed=False),)
+        group = filling.get(key)
+        if group is not None and len(group) < size and _batched(cell):
+            group.append(cell)
+        else:
+            filling[key] = [cell]
+            groups.append(filling[key])
+    return groups
 
 
 def state(run_dir: Path, cell: Cell) -> str:
@@ -213,10 +313,25 @@ def run_suite(
     progress: bool = True,
     rerun_stale: bool = False,
     save_models: bool = False,
+    seed_batch: int = SEED_BATCH,
+    executor: str = "local",
+    address: str | None = None,
 ) -> list[CellResult]:
-    """Run every unfinished cell of `suite` at `tier` into the sweep folder `out`."""
+    """Run every unfinished cell of `suite` at `tier` into the sweep folder `out`, in seed
+    groups of at most `seed_batch`, on the `local` executor (`workers` processes) or on `ray`
+    (a cluster at `address`, or a local Ray instance of `workers` CPUs)."""
     if workers is not None and workers < 1:
         raise SpecError(f"--workers must be at least 1, got {workers}")
+    if seed_batch < 1:
+        raise SpecError(f"--seed-batch must be at least 1, got {seed_batch}")
+    if executor not in EXECUTORS:
+        raise SpecError(f"unknown executor {executor!r}; executors: {', '.join(EXECUTORS)}")
+    if address is not None and executor != "ray":
+        raise SpecError(f"--address {address!r} needs --executor ray (it names a Ray cluster)")
+    if executor == "ray":
+        from btbench import ray_executor
+
+        ray_executor.require(address)  # before anything is written
     cells = suite.cells(tier)
     out = check_out(out)
     states = [state(out / c.path, c) for c in cells]
@@ -236,8 +351,9 @@ def run_suite(
         raise SpecError(f"--out {str(out)!r}: cannot write there ({exc.strerror})") from None
     done = [s == "done" for s in states]
     results = [CellResult(c, "skipped", 0.0) for c, d in zip(cells, done, strict=True) if d]
-    todo = deque(c for c, d in zip(cells, done, strict=True) if not d)
-    workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
+    todo = [c for c, d in zip(cells, done, strict=True) if not d]
+    groups = deque(seed_groups(todo, seed_batch))  # of the cells to do: a group resumes
+    options = RunOptions(out, datetime.now(UTC).isoformat(), save_models, rerun_stale)
     bar = tqdm(
         total=len(cells),
         initial=len(results),
@@ -245,13 +361,27 @@ def run_suite(
         unit="run",
         disable=not progress,
     )
-    for backend in {registry.task(c.task).backend for c in todo}:
+    tally = Tally(results, bar)
+    if executor == "ray":
+        connection = ray_executor.session(address, workers)
+    else:
+        from btbench import local_executor
+
+        connection = nullcontext()
+        _preload(todo)
+    with connection, bar, _stop_signals() as stop:
+        if executor == "ray":
+            ray_executor.run(options, groups, tally, stop, workers)
+        else:
+            local_executor.run(options, groups, tally, stop, workers)
+    return results
+
+
+def _preload(cells: list[Cell]) -> None:
+    for backend in {registry.task(c.task).backend for c in cells}:
         for module in _PRELOAD.get(backend, []):
             importlib.import_module(module)
     git_sha()  # once, cached: the runs are forks of this process and run its code
-    with bar, _stop_signals() as stop:
-        _Scheduler(out, workers, (save_models, rerun_stale), results, bar).run(todo, stop)
-    return results
 
 
 def _write_sweep(out: Path, suite: Suite, tier: str, cells: list[Cell]) -> None:
@@ -265,120 +395,71 @@ def _write_sweep(out: Path, suite: Suite, tier: str, cells: list[Cell]) -> None:
     write_text(out / SWEEP_FILE, json.dumps(info, indent=2))
 
 
+@dataclass(frozen=True)
+class RunOptions:
+    """How a worker (a process or a Ray task) runs the groups it is given."""
+
+    out: Path  # the sweep folder
+    since: str  # when the sweep started: a run another process ended since then is not redone
+    save_models: bool
+    rerun_stale: bool
+
+
 @dataclass
-class _Job:
-    cell: Cell
-    started: float
+class Tally:
+    """The sweep's results so far and its progress bar (which counts runs, not groups)."""
+
+    results: list[CellResult]
+    bar: tqdm
+
+    def record(self, results: list[CellResult]) -> None:
+        self.results.extend(results)
+        self.bar.update(len(results))
+
+    def interrupted(self, signum: int, in_flight: int) -> SweepInterrupted:
+        finished = sum(r.status in (COMPLETE, "skipped") for r in self.results)
+        return SweepInterrupted(signum, finished, self.bar.total, in_flight)
 
 
-class _Worker:
-    """A process that runs the cells it is sent, one at a time, until it is sent None; what it
-    loaded for one run (imports, a task's probe states) serves the next."""
+def run_claimed(options: RunOptions, cells: list[Cell]) -> list[CellResult]:
+    """A worker's job: claim every cell of a group, run (as one group) those it got that no
+    other process has finished since the sweep started, release them once published; one
+    result per cell, in order (`claimed`: another process holds it)."""
+    claims = [Claim(options.out, c) for c in cells]
+    try:
+        found = [
+            _elsewhere(options.out / c.path, c, options.since, options.rerun_stale)
+            if claim.acquire()
+            else CellResult(c, "claimed", 0.0)
+            for c, claim in zip(cells, claims, strict=True)
+        ]
+        todo = [c for c, r in zip(cells, found, strict=True) if r is None]
+        ran = iter(execute_group(todo, [options.out / c.path for c in todo], options.save_models))
+        return [r or next(ran) for r in found]
+    finally:
+        for claim in claims:
+            claim.release()  # after the run folders are published
 
-    def __init__(self, context: Any, out: Path, options: tuple[bool, bool], started: str) -> None:
-        self.conn, child = context.Pipe()
-        args = (child, out, options, started)
-        self.process = context.Process(target=_serve, args=args)
-        self.process.start()
-        child.close()
-        self.job: _Job | None = None
 
-    def send(self, job: _Job) -> None:
-        self.job = job
-        self.conn.send(job.cell)
-
-
-def _serve(conn: Any, out: Path, options: tuple[bool, bool], started: str) -> None:
-    """A worker's loop: claim each cell sent, run it unless another process holds it or has
-    finished it since the sweep started, release it, answer (status, error)."""
-    save_models, rerun_stale = options
-    # The sweep's process stops the sweep (and kills its workers): a SIGINT or SIGTERM sent to
-    # the whole process group must not end a run as if it had crashed.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    while (cell := conn.recv()) is not None:
+def fail_unpublished(out: Path, cells: list[Cell], error: str) -> list[CellResult]:
+    """Record as failed with `error` the runs of a group whose process died: those it
+    published stay complete; a cell another process has taken up since is that one's."""
+    batch = [c.seed for c in cells]
+    results = []
+    for cell in cells:
         claim = Claim(out, cell)
         if not claim.acquire():
-            conn.send(("claimed", ""))
+            results.append(CellResult(cell, "claimed", 0.0))
             continue
         try:
-            result = _elsewhere(out / cell.path, cell, started, rerun_stale)
-            result = result or execute(cell, out / cell.path, save_models)
+            if state(out / cell.path, cell) == "done":  # it died after publishing this one
+                results.append(CellResult(cell, COMPLETE, 0.0))
+            else:
+                RunWriter.reopen(out / cell.path, _manifest(cell, batch)).fail(error)
+                results.append(CellResult(cell, FAILED, 0.0, error))
         finally:
-            claim.release()  # after the run folder is published
-        conn.send((result.status, result.error))
-
-
-class _Scheduler:
-    """Sends claimed cells to up to `workers` worker processes until all ended or a signal came
-    (then stops the workers, leaving their runs `.partial`, and raises SweepInterrupted). A
-    worker that dies fails its run only, and a new one takes its place."""
-
-    def __init__(
-        self, out: Path, workers: int, options: tuple[bool, bool], results: list, bar: tqdm
-    ) -> None:
-        self.out, self.workers, self.options = out, workers, options  # save_models, rerun_stale
-        self.results, self.bar = results, bar
-        self.started = datetime.now(UTC).isoformat()
-        self.context = multiprocessing.get_context("fork")  # the sweep's plugins, no re-import
-        self.pool: list[_Worker] = []
-
-    def run(self, todo: deque[Cell], stop: dict[str, int | None]) -> None:
-        try:
-            while todo or any(w.job for w in self.pool):
-                self._dispatch(todo)
-                busy = [w for w in self.pool if w.job]
-                wait([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout=0.2)
-                if stop["signal"] is not None:
-                    self._stop(stop["signal"])
-                for worker in busy:
-                    self._collect(worker)
-        finally:
-            for worker in self.pool:
-                with suppress(OSError):
-                    worker.conn.send(None)
-            for worker in self.pool:
-                worker.process.join(_GRACE)
-                if worker.process.is_alive():
-                    worker.process.kill()
-
-    def _stop(self, signum: int) -> None:
-        for worker in [w for w in self.pool if w.job and w.conn.poll()]:
-            self._collect(worker)  # answers already sent count as finished
-        busy = sum(w.job is not None for w in self.pool)
-        _stop_all(self.pool)
-        finished = sum(r.status in (COMPLETE, "skipped") for r in self.results)
-        raise SweepInterrupted(signum, finished, self.bar.total, busy)
-
-    def _record(self, result: CellResult) -> None:
-        self.results.append(result)
-        self.bar.update()
-
-    def _collect(self, worker: _Worker) -> None:
-        answer = _answer(worker, self.out)
-        if answer is None:
-            return
-        status, error = answer
-        if status == "crashed":
-            status = FAILED
-            self.pool.remove(worker)
-        job, worker.job = worker.job, None
-        self._record(CellResult(job.cell, status, _seconds(job), error))
-
-    def _dispatch(self, todo: deque[Cell]) -> None:
-        """Send the next cells to idle workers, started as needed."""
-        while todo:
-            idle = next((w for w in self.pool if w.job is None), None)
-            if idle is None:
-                if len(self.pool) >= self.workers:
-                    return
-                idle = _Worker(self.context, self.out, self.options, self.started)
-                self.pool.append(idle)
-            idle.send(_Job(todo.popleft(), time.perf_counter()))
-
-
-def _seconds(job: _Job) -> float:
-    return time.perf_counter() - job.started
+            claim.release()
+    return results
 
 
 def _elsewhere(run_dir: Path, cell: Cell, since: str, rerun_stale: bool) -> CellResult | None:
@@ -394,44 +475,6 @@ def _elsewhere(run_dir: Path, cell: Cell, since: str, rerun_stale: bool) -> Cell
     if now == FAILED and str(manifest.get("timings", {}).get("finished", "")) >= since:
         return CellResult(cell, FAILED, 0.0, f"{manifest.get('error')} (in another process)")
     return None
-
-
-def _answer(worker: _Worker, out: Path) -> tuple[str, str] | None:
-    """(status, error) of the worker's run once it ended, `crashed` if the worker died; None
-    while it runs."""
-    if worker.conn.poll():
-        try:
-            return worker.conn.recv()
-        except EOFError:  # died: its end of the pipe closed
-            worker.process.join()
-    elif worker.process.is_alive():
-        return None
-    return "crashed", _crashed(worker, out)
-
-
-def _crashed(worker: _Worker, out: Path) -> str:
-    """Record the run of a worker that died without a result as failed; the error."""
-    assert worker.job is not None
-    code = worker.process.exitcode or 0
-    how = f"signal {signal.Signals(-code).name}" if code < 0 else f"exit status {code}"
-    error = f"RunCrashed: the run's process died ({how})"
-    cell = worker.job.cell
-    claim = Claim(out, cell)
-    if claim.acquire():  # else another process has taken the cell up since: its folder now
-        try:
-            if state(out / cell.path, cell) != "done":  # it may have died after publishing
-                RunWriter.reopen(out / cell.path, _manifest(cell)).fail(error)
-        finally:
-            claim.release()
-    return error
-
-
-def _stop_all(pool: list[_Worker]) -> None:
-    for worker in pool:
-        worker.process.kill()  # workers ignore SIGTERM; their runs stay `.partial`
-    for worker in pool:
-        worker.process.join()
-    pool.clear()
 
 
 @contextmanager

@@ -182,6 +182,7 @@ def test_scene_picture_is_skipped_with_a_message_when_gl_fails(tmp_path, monkeyp
     assert picture is None and why.startswith("scene picture skipped: offscreen rendering")
 
 
+@pytest.mark.slow  # about 4 min on 2 cores (24 runs); opt-in since the Ray and seed-batch tests
 def test_smoke_tier_of_the_metaworld_suite_end_to_end(tmp_path):
     out = tmp_path / "metaworld"
     assert main(["run", "metaworld", "--tier", "smoke", "--out", str(out), "--workers", "2"]) == 0

@@ -12,7 +12,7 @@ runner sets it for every run):
   probe states: in a short run a far larger share than in a sweep's);
 - the same for PPO (`pushbox` nightly settings), against 10 seeds one after the other;
 - Meta-World push (SAC, `metaworld` nightly settings), 1 seed against 5, each run split into
-  env time (the vector env built and stepped alone, random actions, same steps) and the rest
+  env time (the vector env's building, resets and steps, timed inside the run) and the rest
   (learner, stream, probe).
 
 Training runs print wall and CPU seconds (one process, one thread: equal on an idle machine;
@@ -24,6 +24,7 @@ cores. BTBENCH_BENCH_SCALE (default 1) multiplies every step count; BTBENCH_BENC
 the push-box SAC run's env steps per region (default 2048).
 """
 
+import dataclasses
 import os
 import time
 
@@ -299,29 +300,51 @@ def test_ppo_seed_batching_pushbox(benchmark):
     assert all(min(s) > 0 for s in seconds.values())
 
 
-def _env_seconds(task, n: int, steps: int) -> float:
-    """CPU seconds of the task's vector env of n slots alone, as a training run has it: built,
-    reset and stepped `steps` times (random actions, finished slots reset)."""
-    t0 = time.process_time()
-    core = task.make_batch(n)
-    core.reset(np.arange(n), list(range(n)))
-    space = core.action_space
-    actions = np.random.default_rng(0).uniform(space.low, space.high, (steps, n, *space.shape))
-    for action in actions.astype(np.float32):
-        _, _, terminated, truncated, _ = core.step(action)
-        done = np.flatnonzero(terminated | truncated)
-        if done.size:
-            core.reset(done)
-    return time.process_time() - t0
+class _TimedCore:
+    """A task's vector env that adds the CPU seconds of its calls to `spent[0]`."""
+
+    def __init__(self, core, spent: list[float]) -> None:
+        self._core, self._spent = core, spent
+
+    def __getattr__(self, name: str):
+        attr = getattr(self._core, name)
+        if name not in ("step", "reset", "observe"):
+            return attr
+
+        def timed(*args, **kwargs):
+            t0 = time.process_time()
+            try:
+                return attr(*args, **kwargs)
+            finally:
+                self._spent[0] += time.process_time() - t0
+
+        return timed
+
+
+def _env_timed(task) -> tuple[object, list[float]]:
+    """The task with its vector envs timed (built, reset, stepped, observed): the env's share
+    of a training run, measured inside that run."""
+    spent = [0.0]
+
+    def make_batch(n: int):
+        t0 = time.process_time()
+        core = task.make_batch(n)
+        spent[0] += time.process_time() - t0
+        return _TimedCore(core, spent)
+
+    return dataclasses.replace(task, make_batch=make_batch), spent
 
 
 def test_metaworld_seed_batching(benchmark):
     task = registry.task("metaworld-push")
     budget = _budget("metaworld", _scaled(512))
     k = 5
-    vector_steps = _steps_per_seed(task, budget) // budget.n_envs  # of the vector env per run
-    env = {n: _env_seconds(task, n * budget.n_envs, vector_steps) for n in (1, k)}
-    seconds = _one_and_group(task, budget, k, "sac")
+    task.probe_observations()  # built once per process (cached): not in the first run's time
+    seconds, env = {}, {}
+    for n in (1, k):
+        timed, spent = _env_timed(task)
+        seconds[n] = _train(timed, budget, list(range(n)), "sac")
+        env[n] = spent[0]
     name = "Local (SAC) on metaworld-push, metaworld nightly learner"
     figures = _report(name, task, budget, seconds)
     gain = k * seconds[1] / seconds[k]
@@ -330,7 +353,7 @@ def test_metaworld_seed_batching(benchmark):
         cpu = seconds[n][1]
         rest = cpu - env[n]
         print(
-            f"{f'{n} seed(s)':>12}: env (built and stepped alone) {env[n]:6.1f} s CPU "
+            f"{f'{n} seed(s)':>12}: env (built, reset, stepped) {env[n]:6.1f} s CPU "
             f"({env[n] / cpu:4.0%}), learner, stream and probe {rest:6.1f} s ({rest / cpu:4.0%})"
         )
         figures |= {f"{n} seeds env CPU s": env[n], f"{n} seeds rest CPU s": rest}
