@@ -6,7 +6,8 @@ The rate is env steps per CPU second over the difference of two run lengths, so 
     python results/calibration/seed_batch_rate.py SEEDS [SHORT,LONG]   (default 8192,12288)
 
 prints each run's (wall, CPU) seconds and a JSON line with `env_steps_per_cpu_s` (all seeds
-together). Measured 2026-12-16 (issue 20): 1 seed 207, 10 seeds 498 env steps per CPU second.
+together). Measured 2026-12-16 (issue 20, before the warm-up line, so the short run carried
+the probe states' one-time cost): 1 seed 207, 10 seeds 498 env steps per CPU second.
 """
 
 import json
@@ -26,6 +27,7 @@ def main() -> None:
     short, long = (int(x) for x in (sys.argv[2] if len(sys.argv) > 2 else "8192,12288").split(","))
     task = registry.task("pushbox")
     method = registry.method_class("local")()
+    task.probe_observations()  # cached once per process: not in the first run's time
     runs = {}
     for steps in (short, long):
         raw = {
