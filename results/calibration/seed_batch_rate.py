@@ -6,8 +6,8 @@ The rate is env steps per CPU second over the difference of two run lengths, so 
     python results/calibration/seed_batch_rate.py SEEDS [SHORT,LONG]   (default 8192,12288)
 
 prints each run's (wall, CPU) seconds and a JSON line with `env_steps_per_cpu_s` (all seeds
-together). Measured 2026-12-16 (issue 20, before the warm-up line, so the short run carried
-the probe states' one-time cost): 1 seed 207, 10 seeds 498 env steps per CPU second.
+together). Measured 2026-12-16 (issue 20), quiet machine: 1 seed 204, 10 seeds 578 env steps
+per CPU second (10 seeds take 3.5x one seed).
 """
 
 import json
