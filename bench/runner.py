@@ -95,12 +95,10 @@ def _one_thread() -> None:
 
 
 def _sb3(task: Any, method: Any, cell: Cell, folder: Path, save_models: bool) -> dict:
-    from btbench.sb3.run import run
-
-    _one_thread()
-    config = cell.configuration
-    algorithm = config.algorithm or "ppo"
-    return run(task, method, config.given, cell.budget, cell.seed, folder, algorithm, save_models)
+    (outcome,) = _sb3_group(task, method, [cell], [folder], save_models)  # a group of one
+    if isinstance(outcome, Exception):
+        raise outcome
+    return outcome
 
 
 def _sb3_group(

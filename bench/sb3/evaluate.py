@@ -7,7 +7,7 @@ compared episode by episode.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import pandas as pd
@@ -26,11 +26,7 @@ class ComposedPolicy:
         self.regions = regions
 
     def _split(self, obs: np.ndarray):
-        region = self.regions(obs)
-        for r, controller in self.controllers.items():
-            pick = np.flatnonzero(region == r)
-            if pick.size:
-                yield pick, controller
+        return by_region(self.controllers, self.regions(obs))
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float32).reshape(-1, observation.shape[-1])
@@ -45,6 +41,15 @@ class ComposedPolicy:
         for pick, controller in self._split(obs):
             out[pick] = controller.value(obs[pick])
         return out
+
+
+def by_region(controllers: dict, region: np.ndarray) -> Iterator[tuple[np.ndarray, object]]:
+    """(rows, controller) for each region's controller that has rows in `region` (a region
+    index per row)."""
+    for r, controller in controllers.items():
+        pick = np.flatnonzero(region == r)
+        if pick.size:
+            yield pick, controller
 
 
 def evaluate(

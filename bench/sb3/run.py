@@ -1,5 +1,5 @@
-"""One sb3 run: train a configuration in the shared stream, evaluate the composed policy and
-tabulate the paper's Table II columns (Section V-D)."""
+"""sb3 runs: train a seed group of a configuration in the shared stream, evaluate each seed's
+composed policy and tabulate the paper's Table II columns (Section V-D)."""
 
 from __future__ import annotations
 
@@ -43,25 +43,6 @@ def table2(episodes: pd.DataFrame) -> dict[str, float]:
     }
 
 
-def run(
-    task: EnvTask,
-    method: Method,
-    given: tuple[str, ...],
-    budget_raw: dict,
-    seed: int,
-    folder: Path,
-    algorithm: str = "ppo",
-    save_models: bool = False,
-) -> dict[str, pd.DataFrame]:
-    """Train, evaluate and tabulate one run (a seed group of one); the models are written to
-    `folder/models/` only when asked (nothing in btbench reads them back)."""
-    args = (task, method, given, budget_raw, [seed], [folder], algorithm, save_models)
-    (tables,) = run_group(*args)
-    if isinstance(tables, Exception):
-        raise tables
-    return tables
-
-
 def run_group(
     task: EnvTask,
     method: Method,
@@ -72,9 +53,10 @@ def run_group(
     algorithm: str = "ppo",
     save_models: bool = False,
 ) -> list[dict[str, pd.DataFrame] | Exception]:
-    """`run` for several seeds of one configuration, trained together (btbench.sb3.train:
-    train_group); one entry per seed, in order: its tables, or the exception that ended that
-    seed (the others go on)."""
+    """Train the seeds of one configuration together (btbench.sb3.train: train_group), then
+    evaluate and tabulate each; one entry per seed, in order: its tables, or the exception that
+    ended that seed (the others go on). A seed's models are written to its `folder/models/`
+    only when asked (nothing in btbench reads them back)."""
     budget = Budget.from_dict(budget_raw)
     trained = train_group(task, method, given, budget, list(seeds), algorithm=algorithm)
     out: list[dict[str, pd.DataFrame] | Exception] = []

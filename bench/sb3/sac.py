@@ -143,7 +143,6 @@ class SACController:
         self.size = np.zeros(k, dtype=np.int64)
         self._pos = np.zeros(k, dtype=np.int64)
         self._credit = np.zeros(k)
-        self.updates = np.zeros(k, dtype=np.int64)
         self.alive = np.ones(k, dtype=bool)
         self._blend: tuple[SACController, float, Any] | None = None
 
@@ -264,7 +263,6 @@ class SACController:
         for step in range(int(steps.max(initial=0))):
             active = steps > step
             self.update(None if active.all() else th.as_tensor(active))
-        self.updates += steps > 0
 
     def store(self, replay: Replay) -> dict[int, int]:
         """Write each live member's rows into its replay ring (in `ReplayBuffer.add`'s order);
@@ -384,9 +382,6 @@ class SACController:
 
 class SACMember:
     """One member of a SACController, as the evaluator and the report's composed policy use it."""
-
-    given = False
-    on_policy = False
 
     def __init__(self, group: SACController, m: int) -> None:
         self.group, self.m = group, m

@@ -106,23 +106,24 @@ class SharedStream:
             for r, controller in self.controllers.items():
                 idx = np.flatnonzero(region == r)
                 if idx.size:
-                    member, env = self.members[idx], self.envs[idx]
-                    env_actions, raw, values, log_probs = controller.act(obs[idx], member, env)
+                    member = self.members[idx]
+                    env_actions, raw, values, log_probs = controller.act(
+                        obs[idx], member, self.envs[idx]
+                    )
                     actions[idx] = env_actions
-                    acted[r] = (idx, raw, values, log_probs)
+                    acted[r] = (idx, member, raw, values, log_probs)
             next_obs, task_reward, terminated, truncated, info = self.core.step(actions)
             next_region = self.regions(next_obs)
             done = terminated | truncated
-            for r, (idx, raw, values, log_probs) in acted.items():
+            for r, (idx, member, raw, values, log_probs) in acted.items():
                 reward = self.rewards(r, {k: v[idx] for k, v in info.items()}, task_reward[idx])
                 nr = next_region[idx]
                 crossed = ~terminated[idx] & (nr != r)
                 forward = crossed & ((nr > r) | (nr < 0))
                 backward = crossed & (nr >= 0) & (nr < r)
-                member = self.members[idx]
                 if forward.any():
                     ahead = idx[forward]
-                    reward[forward] += self.boundary_value(r, next_obs[ahead], self.members[ahead])
+                    reward[forward] += self.boundary_value(r, next_obs[ahead], member[forward])
                 reward[backward] += self.task.failure_reward
                 ends = terminated[idx] | crossed
                 end = ends | truncated[idx] | (t == n_steps - 1)

@@ -24,6 +24,7 @@ from tqdm import tqdm
 from btbench.errors import BtbenchError, SpecError
 from btbench.method import Method
 from btbench.sb3.budget import Budget
+from btbench.sb3.evaluate import by_region
 from btbench.sb3.learners import GivenController, PPOController, SeedGroup
 from btbench.sb3.sac import SACController
 from btbench.sb3.stream import SharedStream
@@ -238,11 +239,8 @@ class _Divergence:
 def _values_all(controllers: dict, regions: Any, obs: np.ndarray, k: int) -> np.ndarray:
     """(K, N): each member's composed value estimate (V_config) of the same N states."""
     out = np.zeros((k, len(obs)), dtype=np.float32)
-    region = regions(obs)
-    for r, controller in controllers.items():
-        pick = np.flatnonzero(region == r)
-        if pick.size:
-            out[:, pick] = controller.values_all(obs[pick])
+    for pick, controller in by_region(controllers, regions(obs)):
+        out[:, pick] = controller.values_all(obs[pick])
     return out
 
 
@@ -311,11 +309,8 @@ def _boundary(task: EnvTask, method: Method, roles: dict, controllers: dict, reg
 
         def next_value() -> np.ndarray:
             out = np.zeros(len(next_obs))
-            inside = regions(next_obs)
-            for r, controller in controllers.items():
-                pick = np.flatnonzero(inside == r)
-                if pick.size:
-                    out[pick] = controller.value(next_obs[pick], members[pick])
+            for pick, controller in by_region(controllers, regions(next_obs)):
+                out[pick] = controller.value(next_obs[pick], members[pick])
             return task.gamma * out
 
         v = method.boundary_value(task.local_completion_reward, next_value)
