@@ -121,3 +121,11 @@ def describe_params(method: type[Method]) -> list[tuple[str, str, Any, str]]:
         (f.name, hints[f.name].__name__, f.default, f.metadata.get("doc", ""))
         for f in dataclasses.fields(method.Params)
     ]
+
+
+def non_default(method: type[Method], params: Mapping[str, Any]) -> dict[str, Any]:
+    """The parameters in `params` that differ from the method's defaults (all of them for a
+    name the method does not declare)."""
+    defaults = {f.name: f.default for f in dataclasses.fields(method.Params)}
+    missing = object()
+    return {k: v for k, v in params.items() if defaults.get(k, missing) != v}

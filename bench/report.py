@@ -20,7 +20,8 @@ import pandas as pd
 from btbench import escape, plots, registry, report_env, report_input, safe_write
 from btbench.errors import SpecError
 from btbench.report_input import Collected, Skipped
-from btbench.suite import slug
+from btbench.suite import builtin_suites, slug
+from btbench.suite import load as load_suite
 
 # (column, header) of the tabular report, in order.
 TABULAR_COLUMNS = [
@@ -94,13 +95,14 @@ def write(roots: Path | list[Path], out: Path | None = None) -> Report:
         if table.empty:
             raise SpecError(_nothing_reported(roots, skipped))
         grid, failed = _grid_figures(table, got, figures_dir)
+        profile = _profile_figure(table, figures_dir)
     title = "; ".join(_title(s, r) for s, r in zip(got.sweeps, roots, strict=True))
     counted = f"{len(table)} runs reported" + (
         f", {len(skipped)} not (listed under Not reported)." if skipped else "."
     )
     parts = [f"# btbench report: {title}", "", counted, ""] + sections
     parts += _not_reported(skipped, got.notes)
-    figures = grid + figures
+    figures = grid + figures + profile
     parts += ["## Figures", ""]
     parts += [f"![{escape.markdown(p.stem)}](figures/{p.name})" for p in figures]
     parts += failed
@@ -213,7 +215,18 @@ def _env_section(
         for row in rows.to_dict("records")
     ]
     loaded = registry.task(task)
-    lines, drawn = report_env.section(task, runs, loaded.probe_layouts, figures, loaded.paper_table)
+    named = [tuple(p) for sweep in got.sweeps for p in sweep.get("contrasts", [])]
+    calibration = {s for sweep in got.sweeps for s in _calibration_seeds(sweep)}
+    lines, drawn = report_env.section(
+        task,
+        runs,
+        loaded.probe_layouts,
+        figures,
+        loaded.paper_table,
+        rules=loaded.contrasts,
+        named=named,
+        calibration_seeds=calibration,
+    )
     picture, why = report_env.scene(task, figures / f"{slug(task)}_scene.png")
     if picture is None:
         print(escape.line(why))
@@ -221,6 +234,16 @@ def _env_section(
     else:
         drawn.append(picture)
     return lines + [""], drawn
+
+
+def _calibration_seeds(sweep: dict) -> list[int]:
+    """The sweep's calibration seeds; for a sweep written before they were recorded, those of
+    the built-in suite of its name (none for another suite)."""
+    if "calibration_seeds" in sweep:
+        return sweep["calibration_seeds"]
+    if sweep.get("suite") in builtin_suites():
+        return list(load_suite(sweep["suite"]).calibration_seeds)
+    return []
 
 
 def _best_sweep_points(rows: pd.DataFrame) -> list[str]:
@@ -240,6 +263,20 @@ def _best_sweep_points(rows: pd.DataFrame) -> list[str]:
             f"(max over states of V* - V_pi: {_fmt(best['suboptimality_max'])})."
         )
     return lines + ([""] if lines else [])
+
+
+def _profile_figure(table: pd.DataFrame, where: Path) -> list[Path]:
+    """Performance profiles of the learned rows across their tasks (per-seed success rates)."""
+    learned = table[(table["_kind"] == "learned")].dropna(subset=["success_rate"])
+    scores = {
+        str(name): [
+            group["success_rate"].to_numpy(dtype=float) for _, group in rows.groupby("task")
+        ]
+        for name, rows in learned.groupby("configuration", sort=False)
+    }
+    if not scores:
+        return []
+    return [report_env.performance_profiles(scores, where / "performance_profiles.png")]
 
 
 def _grid_figures(table: pd.DataFrame, got: Collected, where: Path) -> tuple[list[Path], list[str]]:

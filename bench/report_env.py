@@ -3,7 +3,6 @@ Figures 6 (scene), 8-9 (training reward per sub-behaviour) and 10 (value-functio
 
 from __future__ import annotations
 
-import itertools
 import os
 import subprocess
 import sys
@@ -18,10 +17,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+import seaborn as sns  # noqa: E402
 
-from btbench import safe_write  # noqa: E402
+from btbench import contrasts, safe_write  # noqa: E402
 from btbench.escape import markdown, mpl  # noqa: E402
-from btbench.metrics import bootstrap_ci, iqm, probe_distance  # noqa: E402
+from btbench.metrics import (  # noqa: E402
+    bootstrap_ci,
+    iqm,
+    performance_profile,
+    probe_distance,
+    stratified_bootstrap_ci,
+)
 from btbench.suite import slug  # noqa: E402
 
 # The tables (and their columns' kinds) a learned run must have to be reported.
@@ -98,10 +104,18 @@ def distances(runs: list[Run], layouts: int) -> pd.DataFrame:
 
 
 def section(
-    task: str, runs: list[Run], layouts: int, figures: Path, paper: dict | None = None
+    task: str,
+    runs: list[Run],
+    layouts: int,
+    figures: Path,
+    paper: dict | None = None,
+    rules: tuple[str, ...] = (),
+    named: list[tuple[str, str]] | None = None,
+    calibration_seeds: set[int] | None = None,
 ) -> tuple[list[str], list[Path]]:
     """Markdown lines of the task's Table II (with the published row under each configuration
-    whose name starts with a key of `paper`) and the figures drawn for it."""
+    whose name starts with a key of `paper`), its rows' identities, its contrasts (`rules`
+    of the task, `named` pairs of the suites) and the figures drawn for it."""
     configs = list(dict.fromkeys(r.configuration for r in runs))
     vf = distances(runs, layouts)
     final_vf = vf.sort_values("step").groupby(["configuration", "seed"]).last().reset_index()
@@ -153,6 +167,11 @@ def section(
         ),
         "",
     ]
+    lines += identities(runs, calibration_seeds or set())
+    contrast_lines, forest = contrast_section(
+        task, runs, rules, named or [], figures / f"{slug(task)}_contrasts.png"
+    )
+    lines += contrast_lines
     sweep_lines, eta_figure = eta_sensitivity(task, runs, figures / f"{slug(task)}_eta.png")
     lines += sweep_lines
     drawn = [
@@ -161,9 +180,183 @@ def section(
     ]
     if not vf.empty:
         drawn.append(_vf_figure(task, vf, figures / f"{slug(task)}_vf_distance.png"))
+    if forest is not None:
+        drawn.append(forest)
     if eta_figure is not None:
         drawn.append(eta_figure)
     return lines, drawn
+
+
+def env_steps(run: Run) -> float | None:
+    """A run's total env steps per seed: recorded (`env_steps`), or for runs from before it was
+    recorded the step of the last value probe (the total when the checkpoints divide it)."""
+    metrics = run.tables.get("metrics")
+    if metrics is None or metrics.empty:
+        return None
+    for column in ("env_steps", "steps"):
+        if column in metrics.columns and np.isfinite(float(metrics[column].iloc[0])):
+            return float(metrics[column].iloc[0])
+    return None
+
+
+def identities(runs: list[Run], calibration_seeds: set[int]) -> list[str]:
+    """What each row ran: method, parameters, given controllers, algorithm, tier, seeds and
+    total env steps per seed; a warning where a shown seed was used for calibration."""
+    lines = [
+        "| configuration | method | parameters | given | algorithm | tier | seeds | "
+        "env steps per seed |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    warned = []
+    for config in dict.fromkeys(r.configuration for r in runs):
+        chosen = [r for r in runs if r.configuration == config]
+        first = chosen[0]
+        params = ", ".join(f"{k}={v}" for k, v in sorted(first.params.items())) or "defaults"
+        seeds = sorted(r.seed for r in chosen)
+        steps = {env_steps(r) for r in chosen} - {None}
+        shown = ", ".join(f"{s:,.0f}" for s in sorted(steps)) or "n/a"
+        lines.append(
+            f"| {markdown(config)} | {markdown(first.method)} | {markdown(params)} "
+            f"| {markdown(', '.join(first.given) or 'none')} | {markdown(first.algorithm)} "
+            f"| {markdown(first.tier)} | {_seed_list(seeds)} | {shown} |"
+        )
+        warned += [s for s in seeds if s in calibration_seeds]
+    lines.append("")
+    if warned:
+        lines += [
+            f"Warning: seeds {_seed_list(sorted(set(warned)))} of these rows are calibration "
+            "seeds of their suite (used while tuning the scene or the settings): their results "
+            "are not held out.",
+            "",
+        ]
+    return lines
+
+
+def _seed_list(seeds: list[int]) -> str:
+    """0-9 for a run of consecutive seeds, else the list."""
+    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ", ".join(map(str, seeds))
+
+
+def _contrast_configs(runs: list[Run]) -> list[contrasts.Config]:
+    out = []
+    for config in dict.fromkeys(r.configuration for r in runs):
+        chosen = [r for r in runs if r.configuration == config]
+        first = chosen[0]
+        steps = [s for s in (env_steps(r) for r in chosen) if s is not None]
+        out.append(
+            contrasts.Config(
+                label=config,
+                method=first.method,
+                given=first.given,
+                algorithm=first.algorithm,
+                tier=first.tier,
+                episodes={r.seed: r.table("episodes") for r in chosen},
+                env_steps=float(np.mean(steps)) if steps else None,
+            )
+        )
+    return out
+
+
+def contrast_section(
+    task: str, runs: list[Run], rules: tuple[str, ...], named: list, path: Path
+) -> tuple[list[str], Path | None]:
+    """The contrasts table (A - B with the paired 95% interval, probability of improvement,
+    p-value, verdict and the budget check) and its forest plot."""
+    found = contrasts.rows(_contrast_configs(runs), rules, named)
+    if not found:
+        return [], None
+    table = contrast_table(found)
+    flagged = any("**unequal" in line for line in table)
+    lines = ["Contrasts (A - B, paired by seed and by evaluation layout):", "", *table]
+    lines += [
+        "",
+        "Each seed's difference is its mean over the evaluation layouts both ran (episode k "
+        "starts from the same layout under every configuration); the interval is the BCa "
+        "bootstrap over seeds of their mean, p the two-sided sign-flip test over seeds, "
+        "P(A > B) the probability that a seed of A scores above a seed of B (normalised "
+        "Mann-Whitney U). With one seed the episodes are the unit (McNemar's exact test for "
+        "success): a statement about that seed only. Verdict at 95%: better or worse where the "
+        "interval excludes 0 and p < 0.05 (with 5 seeds or fewer p cannot be below 0.0625), "
+        'else no detectable difference. "best METHOD" is chosen on these runs (favouring B).'
+        + (
+            " **Unequal**: the two trained on totals more than "
+            f"{contrasts.BUDGET_TOLERANCE:.0%} apart, so the contrast also measures the extra "
+            "experience."
+            if flagged
+            else ""
+        ),
+        "",
+    ]
+    return lines, _forest_figure(task, found, path)
+
+
+def contrast_table(found: list[contrasts.Row]) -> list[str]:
+    """The contrasts as Markdown table lines; a budget gap over the tolerance is in bold."""
+    lines = [
+        "| A | B | metric | A | B | A - B [95% CI] | P(A > B) | p | verdict | pairs "
+        "| env steps A / B |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in found:
+        c = row.contrast
+        budget = "n/a" if row.budget_gap is None else f"{row.budget_gap * 100:.1f}% apart"
+        if row.budget_gap is not None and row.budget_gap > contrasts.BUDGET_TOLERANCE:
+            budget = f"**unequal: {budget}**"
+        if c is None:
+            cells = "n/a | n/a | n/a | n/a | no common seed | 0"
+        else:
+            cells = (
+                f"{c.difference:+.3g} [{c.low:+.3g}, {c.high:+.3g}] | {c.improvement:.2f} "
+                f"| {c.p:.3g} | {c.verdict} | {c.pairs} {c.unit}"
+            )
+        lines.append(
+            f"| {markdown(row.a)} | {markdown(row.b)} | {row.metric} | {row.mean_a:.3g} "
+            f"| {row.mean_b:.3g} | {cells} | {budget} |"
+        )
+    return lines
+
+
+def _forest_figure(task: str, found: list, path: Path) -> Path | None:
+    """The contrasts as a forest plot: each A - B with its interval, one panel per metric."""
+    shown = [r for r in found if r.contrast is not None]
+    if not shown:
+        return None
+    names = [m for _, m, _ in contrasts.METRICS]
+    with sns.axes_style("whitegrid"):
+        labels = list(dict.fromkeys(f"{r.a} - {r.b}" for r in shown))
+        fig, axes = plt.subplots(
+            1, len(names), figsize=(11, 1.2 + 0.42 * len(labels)), sharey=True, squeeze=False
+        )
+        colours = sns.color_palette("deep", 8)
+        palette = {
+            "better": colours[2],  # green
+            "worse": colours[3],  # red
+            "no detectable difference": colours[7],  # grey
+        }
+        for ax, name in zip(axes[0], names, strict=True):
+            for r in (r for r in shown if r.metric == name):
+                y = labels.index(f"{r.a} - {r.b}")
+                c = r.contrast
+                ax.errorbar(
+                    c.difference,
+                    y,
+                    xerr=[[c.difference - c.low], [c.high - c.difference]],
+                    fmt="o",
+                    capsize=3,
+                    color=palette[c.verdict],
+                )
+            ax.axvline(0.0, color="black", linewidth=0.8)
+            ax.set_xlabel(mpl(f"A - B, {name} (95% CI)"))
+        axes[0][0].set_yticks(range(len(labels)))
+        axes[0][0].set_yticklabels([mpl(label) for label in labels], fontsize=7)
+        axes[0][0].invert_yaxis()
+        handles = [plt.Line2D([], [], marker="o", linestyle="", color=c) for c in palette.values()]
+        fig.legend(handles, list(palette), fontsize=7, loc="lower center", ncol=3)
+        fig.suptitle(mpl(f"{task}: contrasts"), fontsize=9)
+        fig.tight_layout(rect=(0, 0.08, 1, 1))
+    return _save(fig, path)
 
 
 def exit_rates(runs: list[Run]) -> np.ndarray:
@@ -253,86 +446,153 @@ def _is_eta(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and np.isfinite(value)
 
 
-def _binned(frame: pd.DataFrame, x: str, y: str, bins: int = 30) -> tuple[np.ndarray, np.ndarray]:
-    if frame.empty:
-        return np.array([]), np.array([])
-    edges = np.linspace(frame[x].min(), frame[x].max() + 1, bins + 1)
-    which = np.digitize(frame[x], edges) - 1
-    means = frame.groupby(which)[y].mean()
+def _seed_curves(runs: list[Run], bins: int = 30) -> pd.DataFrame:
+    """Each run's training reward per (stage, region), binned on shared step bins: columns
+    seed, stage, region, step (bin centre), return (mean over the bin's region episodes)."""
+    curves = pd.concat([r.table("curves").assign(seed=r.seed) for r in runs], ignore_index=True)
+    if curves.empty:
+        return pd.DataFrame(columns=["seed", "stage", "region", "step", "return"])
+    edges = np.linspace(curves["step"].min(), curves["step"].max() + 1, bins + 1)
     centres = (edges[:-1] + edges[1:]) / 2
-    return centres[means.index], means.to_numpy()
+    curves["step"] = centres[np.clip(np.digitize(curves["step"], edges) - 1, 0, bins - 1)]
+    keys = ["seed", "stage", "region", "step"]
+    return curves.groupby(keys, as_index=False)["return"].mean()
+
+
+def _seed_lines(ax: plt.Axes, part: pd.DataFrame, y: str, colour, label: str) -> None:
+    """A thin line per seed of `y` against step, and the mean over seeds with a 95% band."""
+    for _, one in part.groupby("seed"):
+        ax.plot(one["step"], one[y], color=colour, alpha=0.25, lw=0.7)
+    sns.lineplot(
+        data=part, x="step", y=y, ax=ax, color=colour, errorbar=("ci", 95), label=mpl(label)
+    )
 
 
 def _training_figure(task: str, runs: list[Run], configs: list[str], path: Path) -> Path:
-    """Figures 8-9: mean episode reward of each sub-behaviour over training steps."""
+    """Figures 8-9: episode reward of each sub-behaviour against the total env steps of a
+    seed: a thin line per seed, the mean over seeds with its 95% band."""
     cols = min(len(configs), 4)
     rows = -(-len(configs) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.0 * rows), squeeze=False)
-    for ax in axes.ravel()[len(configs) :]:
-        ax.set_visible(False)
-    for ax, config in zip(axes.ravel(), configs, strict=False):
-        curves = pd.concat(
-            [r.table("curves") for r in runs if r.configuration == config], ignore_index=True
+    with sns.axes_style("whitegrid"):
+        fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.0 * rows), squeeze=False)
+        for ax in axes.ravel()[len(configs) :]:
+            ax.set_visible(False)
+        for ax, config in zip(axes.ravel(), configs, strict=False):
+            binned = _seed_curves([r for r in runs if r.configuration == config])
+            groups = list(binned.groupby(["stage", "region"], sort=True))
+            colours = sns.color_palette("deep", max(len(groups), 1))
+            for ((stage, region), part), colour in zip(groups, colours, strict=False):
+                _seed_lines(ax, part, "return", colour, f"{region} (stage {stage})")
+            ax.set_title(mpl(config), fontsize=8)
+            ax.set_xlabel("env steps (total, per seed)", fontsize=7)
+            ax.set_ylabel("episode reward", fontsize=7)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=6)
+            ax.tick_params(labelsize=6)
+        fig.suptitle(
+            mpl(f"{task}: training reward per sub-behaviour (lines: seeds; band: 95% CI)"),
+            fontsize=9,
         )
-        for (stage, region), part in curves.groupby(["stage", "region"]):
-            xs, ys = _binned(part, "step", "return")
-            ax.plot(xs, ys, label=mpl(f"{region} (stage {stage})"))
-        ax.set_title(mpl(config), fontsize=8)
-        ax.set_xlabel("env steps", fontsize=7)
-        ax.set_ylabel("episode reward", fontsize=7)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=6)
-        ax.tick_params(labelsize=6)
-    fig.suptitle(mpl(f"{task}: training reward per sub-behaviour"), fontsize=9)
-    fig.tight_layout()
+        fig.tight_layout()
     return _save(fig, path)
 
 
 def _vf_figure(task: str, vf: pd.DataFrame, path: Path) -> Path:
-    """Figure 10: value-function distance to single over training, 95% CI band."""
+    """Figure 10: value-function distance to single over training: a thin line per seed, the
+    mean over seeds with its 95% band."""
     groups = list(vf.groupby("configuration", sort=False))
-    colours = plt.get_cmap("tab10" if len(groups) <= 10 else "tab20").colors  # one per line
-    fig, ax = plt.subplots(figsize=(7.5, 3.4))
-    for (config, part), colour in zip(groups, itertools.cycle(colours)):
-        mean = part.groupby("step")[["mean", "low", "high"]].mean()
-        ax.plot(mean.index, mean["mean"], label=mpl(config), color=colour)
-        ax.fill_between(mean.index, mean["low"], mean["high"], alpha=0.25, color=colour)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("mean abs(V - V_single)")
-    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))  # off the curves
-    ax.set_title(mpl(f"{task}: value-function distance to single"), fontsize=9)
-    fig.tight_layout()
+    colours = sns.color_palette("tab10" if len(groups) <= 10 else "tab20", len(groups))
+    with sns.axes_style("whitegrid"):
+        fig, ax = plt.subplots(figsize=(7.5, 3.4))
+        for (config, part), colour in zip(groups, colours, strict=True):
+            _seed_lines(ax, part, "mean", colour, config)
+        ax.set_xlabel("env steps (total, per seed)")
+        ax.set_ylabel("mean abs(V - V_single)")
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))  # off the curves
+        ax.set_title(mpl(f"{task}: value-function distance to single"), fontsize=9)
+        fig.tight_layout()
     return _save(fig, path)
 
 
 def _success_figure(task: str, runs: list[Run], configs: list[str], path: Path) -> Path:
-    """Success rate and success duration per configuration with 95% CIs across seeds."""
-    # Horizontal bars, one row per configuration under its full name: readable at any count.
-    fig, axes = plt.subplots(1, 2, figsize=(10, 1.0 + 0.38 * len(configs)), sharey=True)
-    for k, (column, label) in enumerate(
-        [("success", "success rate %"), ("length", "success duration")]
-    ):
-        means, errors = [], []
-        for config in configs:
-            per_seed = []
-            for run in (r for r in runs if r.configuration == config):
-                episodes = run.table("episodes")
-                if column == "success":
-                    per_seed.append(episodes["success"].mean() * 100)
-                elif episodes["success"].any():
-                    per_seed.append(episodes[episodes["success"]]["length"].mean())
-            values = np.array(per_seed)
-            lo, hi = bootstrap_ci(values) if values.size else (np.nan, np.nan)
-            mean = values.mean() if values.size else np.nan
-            means.append(mean)
-            errors.append([mean - lo, hi - mean])
-        axes[k].barh(range(len(configs)), means, xerr=np.array(errors).T, capsize=3)
-        axes[k].set_yticks(range(len(configs)))
-        axes[k].set_yticklabels([mpl(c) for c in configs], fontsize=7)
-        axes[k].set_xlabel(label + " (95% CI across seeds)")
-    axes[0].invert_yaxis()  # the table's order, top to bottom (the y axis is shared)
-    fig.suptitle(mpl(f"{task}: success rate and success duration"), fontsize=9)
-    fig.tight_layout()
+    """Success rate and success duration per configuration: a bar at the mean over seeds with
+    its 95% CI, and every seed's own value as a point over it."""
+    rows = []
+    for run in runs:
+        episodes = run.table("episodes")
+        won = episodes[episodes["success"]]
+        rows.append(
+            {
+                "configuration": mpl(run.configuration),
+                "success rate %": episodes["success"].mean() * 100,
+                "success duration": won["length"].mean() if len(won) else np.nan,
+            }
+        )
+    frame = pd.DataFrame(rows)
+    order = [mpl(c) for c in configs]
+    with sns.axes_style("whitegrid"):
+        # Horizontal bars, one row per configuration under its full name: readable at any count.
+        fig, axes = plt.subplots(1, 2, figsize=(10, 1.0 + 0.38 * len(configs)), sharey=True)
+        for ax, column in zip(axes, ("success rate %", "success duration"), strict=True):
+            data = frame.dropna(subset=[column])
+            if data.empty:
+                ax.set_xlabel(column + " (none)")
+                continue
+            sns.barplot(
+                data=data,
+                x=column,
+                y="configuration",
+                order=order,
+                ax=ax,
+                errorbar=("ci", 95),
+                capsize=0.2,
+                color=sns.color_palette("pastel")[0],
+            )
+            sns.stripplot(
+                data=data,
+                x=column,
+                y="configuration",
+                order=order,
+                ax=ax,
+                color="black",
+                size=3,
+                jitter=0.15,
+            )
+            ax.set_xlabel(column)
+            ax.set_ylabel("")
+            ax.tick_params(axis="y", labelsize=7)
+        fig.suptitle(
+            mpl(
+                f"{task}: success rate and success duration (bars: mean over seeds with 95% CI;"
+                " points: seeds)"
+            ),
+            fontsize=9,
+        )
+        fig.tight_layout()
+    return _save(fig, path)
+
+
+def performance_profiles(scores: dict[str, list[np.ndarray]], path: Path) -> Path:
+    """rliable's performance profiles across tasks: for each configuration name, the fraction
+    of runs whose success rate exceeds tau (tasks weighted alike), with a 95% stratified
+    bootstrap band over each task's runs."""
+    taus = np.linspace(0.0, 1.0, 51)
+    colours = sns.color_palette("tab10" if len(scores) <= 10 else "tab20", len(scores))
+    with sns.axes_style("whitegrid"):
+        fig, ax = plt.subplots(figsize=(7.5, 3.6))
+        for (name, per_task), colour in zip(scores.items(), colours, strict=True):
+            curve = performance_profile(per_task, taus)
+            low, high = stratified_bootstrap_ci(per_task, lambda s: performance_profile(s, taus))
+            tasks = f"{len(per_task)} task{'s' if len(per_task) > 1 else ''}"
+            ax.plot(taus * 100, curve, color=colour, label=mpl(f"{name} ({tasks})"))
+            ax.fill_between(taus * 100, low, high, color=colour, alpha=0.2)
+        ax.set_xlabel("success rate % (tau)")
+        ax.set_ylabel("fraction of runs above tau")
+        ax.legend(fontsize=6, loc="center left", bbox_to_anchor=(1.01, 0.5))
+        ax.set_title(
+            "Performance profiles across tasks (95% stratified bootstrap band)", fontsize=9
+        )
+        fig.tight_layout()
     return _save(fig, path)
 
 

@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from btbench import registry
+from btbench.method import non_default
 from btbench.storage import COMPLETE, FAILED, MANIFEST, manifest_fingerprint
 
 SWEEP = "sweep.json"
@@ -205,10 +206,20 @@ def read_sweep(root: Path) -> tuple[dict[str, Any], str | None]:
     order = data.get("configurations", [])
     if not (isinstance(order, list) and all(isinstance(name, str) for name in order)):
         return {}, "configurations is not a list of names"
+    pairs = data.get("contrasts", [])
+    if not (isinstance(pairs, list) and all(_is_pair(p) for p in pairs)):
+        return {}, "contrasts is not a list of [A, B] configuration names"
+    seeds = data.get("calibration_seeds", [])
+    if not (isinstance(seeds, list) and all(type(s) is int for s in seeds)):
+        return {}, "calibration_seeds is not a list of integers"
     cells = data.get("cells", [])
     if not (isinstance(cells, list) and all(_is_cell(c) for c in cells)):
         return {}, "cells is not a list of {path, fingerprint} with relative paths"
     return data, None
+
+
+def _is_pair(pair: Any) -> bool:
+    return isinstance(pair, list) and len(pair) == 2 and all(isinstance(n, str) for n in pair)
 
 
 def _is_cell(cell: Any) -> bool:
@@ -264,10 +275,24 @@ def _read_run(folder: Path, needs: Needs) -> tuple[dict[str, Any], dict[str, pd.
         "fingerprint": identity[0],
         "configuration_fingerprint": identity[1],
         "_name": config["configuration"],
+        "_display": _display_name(config),
         "_kind": kind,
     }
     measured = {k: v for k, v in metrics.items() if k not in keys and k not in more}
     return keys | measured | more, tables
+
+
+def _display_name(config: dict[str, Any]) -> str:
+    """The configuration's name with every parameter that differs from its method's default
+    and that the name does not show already (`NAME [refine_next=True]`), so rows that ran
+    different settings never share a label."""
+    name, params = config["configuration"], config.get("params") or {}
+    try:
+        extra = non_default(registry.method_class(config["method"]), params)
+    except Exception:  # noqa: BLE001  a method not installed here: show every parameter
+        extra = dict(params)
+    shown = [f"{k}={v}" for k, v in sorted(extra.items()) if f"{k}=" not in name]
+    return f"{name} [{', '.join(shown)}]" if shown else name
 
 
 def _config(manifest: dict[str, Any]) -> dict[str, Any]:
@@ -332,7 +357,7 @@ def _label(rows: list[dict[str, Any]]) -> dict[str, list[tuple[str, list[str]]]]
     "configuration" field; returns, per task, each such name with its labels."""
     tiers: dict[tuple[str, str], dict[str, str]] = defaultdict(dict)  # (task, name) -> group
     for row in rows:
-        tiers[row["task"], row["_name"]][row["configuration_fingerprint"]] = row["tier"]
+        tiers[row["task"], row["_display"]][row["configuration_fingerprint"]] = row["tier"]
     labels: dict[tuple[str, str, str], str] = {}
     for (task, name), groups in tiers.items():
         by_tier = len(set(groups.values())) == len(groups)
@@ -355,7 +380,8 @@ def _label(rows: list[dict[str, Any]]) -> dict[str, list[tuple[str, list[str]]]]
         if len(groups) > 1:
             renamed[task].append((name, sorted(labels[task, name, g] for g in groups)))
     for row in rows:
-        row["configuration"] = labels[row["task"], row["_name"], row["configuration_fingerprint"]]
+        key = row["task"], row["_display"], row["configuration_fingerprint"]
+        row["configuration"] = labels[key]
     return dict(renamed)
 
 

@@ -166,9 +166,11 @@ class _Run:
     def end(self, outcome: dict[str, Any] | Exception) -> CellResult:
         if not isinstance(outcome, Exception):
             try:
+                outcome = dict(outcome)
+                fields = {"env_steps": outcome.pop("env_steps")} if "env_steps" in outcome else {}
                 for name, frame in outcome.items():
                     self.writer.table(name, frame)
-                self.writer.finish(timings=self._timings())
+                self.writer.finish(timings=self._timings(), **fields)
                 return CellResult(self.cell, COMPLETE, time.perf_counter() - self.t0)
             except Exception as exc:
                 outcome = exc
@@ -389,6 +391,8 @@ def _write_sweep(out: Path, suite: Suite, tier: str, cells: list[Cell]) -> None:
         "tier": tier,
         "configurations": list(dict.fromkeys(c.configuration.name for c in cells)),
         "cells": [{"path": c.path.as_posix(), "fingerprint": c.fingerprint} for c in cells],
+        "contrasts": [list(pair) for pair in suite.contrasts],
+        "calibration_seeds": list(suite.calibration_seeds),
     }
     write_text(out / SWEEP_FILE, json.dumps(info, indent=2))
 

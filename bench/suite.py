@@ -15,7 +15,19 @@ from btbench.errors import BtbenchError, SpecError
 from btbench.storage import btbench_version, fingerprint
 
 TIERS = ("smoke", "nightly", "paper")
-_SUITE_KEYS = {"name", "description", "tasks", "seeds", "configuration", "tiers"}
+_SUITE_KEYS = {
+    "name",
+    "description",
+    "tasks",
+    "seeds",
+    "calibration_seeds",
+    "report_seeds",
+    "contrasts",
+    "configuration",
+    "tiers",
+}
+# Tiers whose runs are results (they run `report_seeds` unless they set their own seeds).
+_REPORTING_TIERS = ("nightly", "paper")
 ALGORITHMS = ("ppo", "sac")  # the learning backend's base algorithm; PPO is the paper's
 # A configuration's own `ppo` / `sac` table is laid over the tier's (the learner's settings for
 # this configuration only, as ML-Agents keeps one trainer configuration per behaviour).
@@ -95,6 +107,11 @@ class Suite:
     cells_by_task: dict[str, list[Configuration]]
     seeds: tuple[int, ...]
     tiers: dict[str, dict[str, Any]]
+    # Seeds used while tuning (scene design, settings): never results. Reporting tiers run
+    # `report_seeds` (none: `seeds`).
+    calibration_seeds: tuple[int, ...] = ()
+    report_seeds: tuple[int, ...] = ()
+    contrasts: tuple[tuple[str, str], ...] = ()  # (A, B) configuration names, A - B
 
     @property
     def learned(self) -> bool:
@@ -111,7 +128,8 @@ class Suite:
                 f"(tiers defined: {defined})"
             )
         budget = dict(self.tiers.get(tier, {}))
-        seeds = budget.pop("seeds", self.seeds)  # a tier may run fewer (or more) seeds
+        default = self.report_seeds if tier in _REPORTING_TIERS and self.report_seeds else None
+        seeds = budget.pop("seeds", default or self.seeds)  # a tier may set its own seeds
         return [
             Cell(self.name, task, config, seed, tier, config.budget(budget))
             for task, configs in self.cells_by_task.items()
@@ -226,6 +244,15 @@ def parse(data: dict[str, Any], source: str = "<suite>") -> Suite:
             raise fail(str(exc)) from None
     _check_folders("task", list(dict.fromkeys(tasks)), fail)
     seeds = _seeds(data.get("seeds", [0]), "seeds", fail)
+    calibration = (
+        _seeds(data["calibration_seeds"], "calibration_seeds", fail)
+        if ("calibration_seeds" in data)
+        else ()
+    )
+    report = _seeds(data["report_seeds"], "report_seeds", fail) if "report_seeds" in data else ()
+    if set(calibration) & set(report):
+        both = sorted(set(calibration) & set(report))
+        raise fail(f"seeds {both} are both calibration_seeds and report_seeds")
     tiers = data.get("tiers", {})
     if not isinstance(tiers, dict) or set(tiers) - set(TIERS):
         raise fail(f"'tiers' must be a table with keys among {list(TIERS)}, got {tiers!r}")
@@ -246,6 +273,13 @@ def parse(data: dict[str, Any], source: str = "<suite>") -> Suite:
     for configs in by_task.values():
         _check_folders("configuration", [c.name for c in configs], fail)
     _check_budgets(by_task, tiers, fail)
+    for tier in _REPORTING_TIERS:
+        overlap = set(tiers.get(tier, {}).get("seeds", ())) & set(calibration)
+        if overlap:
+            raise fail(
+                f"tiers.{tier}.seeds runs calibration seeds {sorted(overlap)}: a result must "
+                "not be a seed that was tuned on"
+            )
     return Suite(
         name=name,
         description=description,
@@ -253,7 +287,29 @@ def parse(data: dict[str, Any], source: str = "<suite>") -> Suite:
         cells_by_task=by_task,
         seeds=seeds,
         tiers=tiers,
+        calibration_seeds=calibration,
+        report_seeds=report,
+        contrasts=_contrasts(data.get("contrasts", []), by_task, fail),
     )
+
+
+def _contrasts(raw: Any, by_task: dict[str, list[Configuration]], fail: Any) -> tuple:
+    """A suite's own contrasts: a list of [A, B] configuration names (A - B)."""
+    names = {c.name for configs in by_task.values() for c in configs}
+    if not isinstance(raw, list):
+        raise fail(f"'contrasts' must be a list of [A, B] configuration names, got {raw!r}")
+    out = []
+    for pair in raw:
+        ok = isinstance(pair, list) and len(pair) == 2 and all(isinstance(n, str) for n in pair)
+        if not ok or pair[0] == pair[1]:
+            raise fail(
+                f"contrasts: each entry must be [A, B], two configuration names, got {pair!r}"
+            )
+        for name in pair:
+            if name not in names:
+                raise fail(f"contrasts: {name!r} is not a configuration of this suite")
+        out.append((pair[0], pair[1]))
+    return tuple(out)
 
 
 def _strings(values: list[Any], key: str, fail: Any) -> list[str]:

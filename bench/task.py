@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from btbench.bt import BT, NO_ACTION, Status, check_region_order
+from btbench.contrasts import DEFAULT_RULES
 from btbench.errors import SpecError
 from btbench.tabular.mdp import FiniteMDP
 
@@ -144,6 +145,8 @@ class EnvTask:
     # core's own reward.
     training_reward: Callable[[dict[str, np.ndarray]], np.ndarray] | None = None
     eval_slots: int = 500  # episodes the evaluator runs at once
+    # The comparisons that matter on this task, as rules over methods (btbench.contrasts).
+    contrasts: tuple[str, ...] = DEFAULT_RULES
     env_kwargs: dict[str, Any] = field(default_factory=dict)  # gym.make(env_id, **env_kwargs)
     backend: str = "sb3"
 

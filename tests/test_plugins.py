@@ -83,7 +83,8 @@ def test_plugin_method_and_task_from_another_package(tmp_path):
     report = _btbench(env, "report", str(out))
     assert report.returncode == 0, report.stderr
     table = pd.read_csv(out / "report.csv")
-    assert sorted(table["configuration"]) == ["bonus-local", "vf-chained"]
+    # The label carries the parameter that differs from the default.
+    assert sorted(table["configuration"]) == ["bonus-local [bonus=3.0]", "vf-chained"]
     # A constant bonus does not change local's choices: the same return as local.
-    bonus = table[table["configuration"] == "bonus-local"]["expected_return"].item()
+    bonus = table[table["method"] == "bonus-local"]["expected_return"].item()
     assert abs(bonus - (-11 - 1 / 3)) < 1e-9

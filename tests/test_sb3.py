@@ -2,6 +2,7 @@
 and the push-box suite's smoke tier end to end."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pandas as pd
@@ -180,5 +181,20 @@ def test_smoke_tier_end_to_end_is_deterministic(tmp_path):
     assert main(["report", str(tmp_path / "first")]) == 0
     report = (tmp_path / "first" / "report.md").read_text()
     assert "pi_D Move To (VF) + Push (Manual)" in report and "VF distance to single" in report
+    # Every configuration trained on the same total (vf-chained's stages share it), recorded
+    # in the manifest per region; the report's contrasts find the pairs pushbox declares.
+    totals = set()
+    for run in runs["first"]:
+        steps = json.loads((run / "manifest.json").read_text())["env_steps"]
+        assert steps["total"] == sum(v for k, v in steps.items() if k != "total")
+        totals.add(steps["total"])
+    assert totals == {2 * 2048}
+    for pair in (
+        r"| pi_C Move To (VF) + Push (RL) \[refine_next=True\] | pi_A Move To (Local) + Push",
+        r"| pi_D Move To (VF) + Push (Manual) \[refine_next=True\] | pi_B Move To (Local) + Push",
+        r"| pi_C Move To (VF) + Push (RL) \[refine_next=True\] | pi_E Single |",
+    ):
+        assert pair in report
+    assert "unequal" not in report
     for figure in ("pushbox_training.png", "pushbox_success.png", "pushbox_vf_distance.png"):
         assert (tmp_path / "first" / "figures" / figure).exists()

@@ -87,6 +87,7 @@ def _tables(task, method, budget, trained, folder, save_models, batch) -> dict[s
         "train_seconds": trained.seconds,
         "seed_batch": float(batch),
         "steps": float(probes["step"].max()),
+        "env_steps": float(trained.env_steps["total"]),
     }
     return {
         "episodes": episodes,
@@ -94,4 +95,5 @@ def _tables(task, method, budget, trained, folder, save_models, batch) -> dict[s
         "training_episodes": trained.episodes,
         "probes": probes,
         "metrics": pd.DataFrame([metrics]),
+        "env_steps": trained.env_steps,  # into the manifest (btbench.runner), not a table
     }

@@ -140,6 +140,7 @@ class SACController:
         width = 2 * self.obs_dim + self.act_dim + 2  # obs | action | reward | next obs | done
         self._data = th.from_numpy(np.zeros((k, capacity, width), dtype=np.float32))
         self.capacity = capacity
+        self._ring_starts = th.arange(k).unsqueeze(1) * capacity
         self.size = np.zeros(k, dtype=np.int64)
         self._pos = np.zeros(k, dtype=np.int64)
         self._credit = np.zeros(k)
@@ -237,10 +238,11 @@ class SACController:
 
     def q(self, obs: th.Tensor, action: th.Tensor, flat: th.Tensor | None = None) -> th.Tensor:
         """(K, copies, B) Q values of every critic copy."""
-        x = th.cat([obs, action], dim=-1)
+        ones = obs.new_ones(()).expand(*obs.shape[:-1], 1)  # the first layer's bias input
+        x = th.cat([obs, action, ones], dim=-1)
         copies = self.critic.copies
         x = x.unsqueeze(1).expand(-1, copies, -1, -1).reshape(-1, *x.shape[1:])
-        return self.critic.forward(x, flat).view(self.k, copies, -1)
+        return self.critic.forward(x, flat, ones=True).view(self.k, copies, -1)
 
     # -- learning
 
@@ -328,7 +330,9 @@ class SACController:
             if active is None or active[m]:
                 high, size = int(self.size[m]), (self.batch_size,)
                 th.randint(high, size, generator=self._index[m], out=index[m])
-        rows = self._data[th.arange(self.k).unsqueeze(1), index]
+        index += self._ring_starts  # rows of the (K * capacity, width) view of the rings
+        rows = self._data.view(-1, self._data.shape[-1]).index_select(0, index.view(-1))
+        rows = rows.view(self.k, self.batch_size, -1)
         o, a = self.obs_dim, self.act_dim
         obs, actions, rewards, next_obs, dones = rows.split([o, a, 1, o, 1], dim=-1)
         return [obs, actions, rewards.squeeze(-1), next_obs, dones.squeeze(-1)]

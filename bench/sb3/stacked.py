@@ -39,20 +39,30 @@ class StackedMLP:
             layers.append(_Layer(offset, offset + fan_in * fan_out, fan_in, fan_out))
             offset += fan_in * fan_out + fan_out
         self.layers, self.size = layers, offset
-        self._pieces = [n for a in layers for n in (a.fan_in * a.fan_out, a.fan_out)]
+        # The first layer's weight and bias as one piece ([x, 1] times [W; b]), then each
+        # further layer's weight and bias.
+        first = layers[0]
+        self._pieces = [(first.fan_in + 1) * first.fan_out]
+        self._pieces += [n for a in layers[1:] for n in (a.fan_in * a.fan_out, a.fan_out)]
         self.flat = th.zeros(seeds, copies * offset, requires_grad=True)
 
-    def forward(self, x: th.Tensor, flat: th.Tensor | None = None) -> th.Tensor:
+    def forward(self, x: th.Tensor, flat: th.Tensor | None = None, ones: bool = False) -> th.Tensor:
         """(K * copies, B, in) -> (K * copies, B, out); `flat` stands in for the parameters
-        (e.g. detached ones)."""
+        (e.g. detached ones). `ones`: x already ends with a column of ones (`with_ones`).
+
+        The first layer multiplies [x, 1] by its weight with the bias as one more row (the
+        layout stores a layer's bias right after its weight): one `bmm`, where a narrow input
+        and a separate bias cost about twice as much."""
         params = (self.flat if flat is None else flat).view(-1, self.size)
         # One split, not a slice per tensor: its backward is one concatenation of the gradients.
         pieces = params.split(self._pieces, dim=1)
-        for i, layer in enumerate(self.layers):
-            w = pieces[2 * i].view(-1, layer.fan_in, layer.fan_out)
-            x = th.baddbmm(pieces[2 * i + 1].unsqueeze(1), x, w)
-            if i < len(self.layers) - 1:
-                x = x.relu_()  # in place: baddbmm's backward does not read its output
+        first = self.layers[0]
+        x = x if ones else with_ones(x)
+        x = th.bmm(x, pieces[0].view(-1, first.fan_in + 1, first.fan_out))
+        for i, layer in enumerate(self.layers[1:], start=1):
+            x = x.relu_()  # in place: the matrix products' backward does not read their output
+            w = pieces[2 * i - 1].view(-1, layer.fan_in, layer.fan_out)
+            x = th.baddbmm(pieces[2 * i].unsqueeze(1), x, w)
         return x
 
     def load(self, seed: int, copy: int, linears: list[nn.Linear]) -> None:
@@ -81,9 +91,16 @@ class StackedMLP:
             raise ValueError(f"layers {shapes} do not match the stacked MLP's {expected}")
 
 
+def with_ones(x: th.Tensor) -> th.Tensor:
+    """x with a column of ones appended (the first layer's bias input)."""
+    return th.cat([x, x.new_ones(()).expand(*x.shape[:-1], 1)], dim=-1)
+
+
 class StackedAdam:
     """Adam over (K, ...) parameters with a step count per seed; `step(active)` moves only the
-    active seeds (a bool tensor of shape (K,); None: all)."""
+    active seeds (a bool tensor of shape (K,); None: all). Each seed's row is one tensor of
+    PyTorch's fused Adam kernel (`torch._fused_adam_`, the kernel of `Adam(fused=True)`), so a
+    step is one pass over the parameters and a skipped seed is simply not in the lists."""
 
     def __init__(
         self,
@@ -95,32 +112,43 @@ class StackedAdam:
         self.params, self.lr, self.betas, self.eps = params, lr, betas, eps
         self.exp_avg = [th.zeros_like(p) for p in params]
         self.exp_avg_sq = [th.zeros_like(p) for p in params]
-        self.steps = th.zeros(len(params[0]), dtype=th.float64)
+        # One step tensor per seed (the kernel reads it in double precision).
+        self._steps = [th.zeros(()) for _ in range(len(params[0]))]
+        self._rows = [
+            (p.detach().unbind(0), m.unbind(0), v.unbind(0))
+            for p, m, v in zip(params, self.exp_avg, self.exp_avg_sq, strict=True)
+        ]
+
+    @property
+    def steps(self) -> th.Tensor:
+        """(K,) steps taken by each seed."""
+        return th.stack(self._steps).double()
 
     def step(self, active: th.Tensor | None = None) -> None:
+        seeds = range(len(self._steps)) if active is None else active.nonzero()[:, 0].tolist()
+        if not seeds:
+            return
+        steps = [self._steps[k] for k in seeds]
         beta1, beta2 = self.betas
-        if active is None:
-            self.steps += 1
-        else:
-            self.steps += active
-        correction1 = 1.0 - beta1**self.steps
-        correction2 = (1.0 - beta2**self.steps).sqrt()
-        step_size = (self.lr / correction1).float()
         with th.no_grad():
-            for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq, strict=True):
-                shape = (-1,) + (1,) * (p.dim() - 1)
-                grad = p.grad
-                if active is not None:  # the skipped seeds keep their moments and parameters
-                    m_old, v_old, p_old = m.clone(), v.clone(), p.detach().clone()
-                m.lerp_(grad, 1.0 - beta1)
-                v.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2)
-                denom = (v.sqrt() / correction2.float().view(shape)).add_(self.eps)
-                p.addcdiv_(m * step_size.view(shape), denom, value=-1.0)
-                if active is not None:
-                    keep = active.view(shape)
-                    m.copy_(th.where(keep, m, m_old))
-                    v.copy_(th.where(keep, v, v_old))
-                    p.copy_(th.where(keep, p, p_old))
+            th._foreach_add_(steps, 1.0)
+            for p, (p_rows, m_rows, v_rows) in zip(self.params, self._rows, strict=True):
+                g_rows = p.grad.unbind(0)
+                th._fused_adam_(
+                    [p_rows[k] for k in seeds],
+                    [g_rows[k] for k in seeds],
+                    [m_rows[k] for k in seeds],
+                    [v_rows[k] for k in seeds],
+                    [],
+                    steps,
+                    lr=self.lr,
+                    beta1=beta1,
+                    beta2=beta2,
+                    weight_decay=0.0,
+                    eps=self.eps,
+                    amsgrad=False,
+                    maximize=False,
+                )
 
 
 class Members:

@@ -5,15 +5,17 @@ A method's rules decide the plan:
 - otherwise one controller per region; with `trains_backwards` (vf-chained) the regions are
   trained one stage at a time from the last to the first (Lemma 3), the later ones frozen and
   the earlier ones played by local helpers that only deliver states; else all in one stage.
-A stage gets `steps` env steps per controller it trains, so single and local get steps x
-regions, and vf-chained's first stage is exactly local's training (the paper's order: Push (RL)
-from pi_A's training, then Move To (VF) on top), plus `steps` for each further stage.
+Every method trains on the same total, `steps` x regions env steps per seed (the budget's
+`steps` are per region): single and local in one stage; vf-chained's stages share that total in
+the proportions (n, n - 1, ..., 1) of the regions before each stage's learner (the paper's
+order: Push (RL) first, in a stream over the whole task, then Move To (VF) on top), so a
+comparison never credits one method with more experience than another (`stage_steps`).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -46,17 +48,29 @@ class Stage:
 
 def plan(method: Method, task: EnvTask, given: dict, budget: Budget) -> list[Stage]:
     n = task.n_regions
+    chunk = budget.n_steps * budget.n_envs  # the stream runs whole chunks of this many steps
+    chunks = -(-budget.steps * n // chunk)  # the total, `steps` per region, in whole chunks
     if method.monolithic:
         if given:
             raise SpecError("single learns one policy for the whole task: no given controllers")
-        return [Stage({0: LEARN}, budget.steps * n)]
+        return [Stage({0: LEARN}, chunks * chunk)]
     if not method.trains_backwards:
-        return [Stage(dict.fromkeys(range(n), LEARN), budget.steps * n)]
+        return [Stage(dict.fromkeys(range(n), LEARN), chunks * chunk)]
+    shares = stage_steps(chunks, [k + 1 for k in reversed(range(n))])
     stages = []
-    for k in reversed(range(n)):
+    for k, share in zip(reversed(range(n)), shares, strict=True):
         roles = {j: FROZEN if j > k else LEARN if j == k else HELPER for j in range(n)}
-        stages.append(Stage(roles, budget.steps * (k + 1)))
+        stages.append(Stage(roles, max(share, 1) * chunk))  # a tiny budget: one chunk at least
     return stages
+
+
+def stage_steps(total: int, weights: list[int]) -> list[int]:
+    """`total` split in proportion to `weights`, in whole units that add up to `total` (the
+    remainder to the first stages)."""
+    shares = [total * w // sum(weights) for w in weights]
+    for i in range(total - sum(shares)):
+        shares[i] += 1
+    return shares
 
 
 @dataclass
@@ -67,6 +81,7 @@ class Trained:
     episodes: pd.DataFrame  # full-task episodes seen in training
     probes: pd.DataFrame  # value estimates on the probe states at each checkpoint
     seconds: float  # the group's training time (shared by its members)
+    env_steps: dict[str, int] = field(default_factory=dict)  # per region trained in, and total
 
 
 def train(
@@ -132,6 +147,7 @@ def train_group(
     curves, episodes, probes = [], [], []
     diverged: dict[int, TrainingDiverged] = {}
     done_steps = 0
+    region_steps = np.zeros((len(seeds), task.n_regions), dtype=np.int64)
     next_probe = every
     t0 = time.perf_counter()
     where = f" (seeds {', '.join(map(str, seeds))})" if len(seeds) > 1 else ""
@@ -183,6 +199,7 @@ def train_group(
         for r, role in stage.roles.items():
             if role == LEARN:
                 final[r] = controllers[r]
+        region_steps[:, : stream.region_steps.shape[1]] += stream.region_steps
         offset = done_steps - stream.steps
         curves.append(_region_curve(stream, task, method, stage_index, offset))
         episodes.append(_episode_curve(stream, stage_index, offset))
@@ -203,9 +220,18 @@ def train_group(
                 episodes=_member(episodes, m),
                 probes=pd.DataFrame(rows, columns=["step", "stage", "values"]),
                 seconds=seconds,
+                env_steps=_env_steps(task, method, region_steps[m]),
             )
         )
     return out
+
+
+def _env_steps(task: EnvTask, method: Method, by_region: np.ndarray) -> dict[str, int]:
+    """A member's env steps per region they were taken in (single: one "whole task"), and
+    their total."""
+    names = ["whole task"] if method.monolithic else list(task.region_order)
+    steps = {name: int(n) for name, n in zip(names, by_region, strict=False)}
+    return steps | {"total": sum(steps.values())}
 
 
 class _Divergence:

@@ -7,7 +7,9 @@ The rate is env steps per CPU second over the difference of two run lengths, so 
 
 prints each run's (wall, CPU) seconds and a JSON line with `env_steps_per_cpu_s` (all seeds
 together). Measured 2026-12-16 (issue 20), quiet machine: 1 seed 204, 10 seeds 578 env steps
-per CPU second (10 seeds take 3.5x one seed).
+per CPU second (10 seeds take 3.5x one seed); after the fused Adam, the flat minibatch gather
+and the first layer's bias folded into its matrix product (issue 21's session): 1 seed 339,
+10 seeds 768 (10 seeds take 4.4x one seed: the one-seed update gained more).
 """
 
 import json
