@@ -6,7 +6,8 @@ are gone; what remains of each run is its row in `report.csv` (per seed: success
 accumulated reward, total env steps, method, parameters, given, algorithm, tier). This script
 applies the task's contrast rules (btbench.contrasts) to those rows, paired by seed only (the
 per-episode tables, which would pair evaluation layouts too, are not there), and writes
-`contrasts.md` beside the report: the rows' identities (labels carry their non-default
+`contrasts.md` beside the report (and as the last section of its `report.md`, marked as added
+by this script): the rows' identities (labels carry their non-default
 parameters) and the contrasts table with the same statistics as `btbench report`, with its
 forest plot (`figures/TASK_contrasts_by_seed.png`). It also
 rewrites the CSV's `folder` column, absolute paths of the machine that ran it, as the run
@@ -123,10 +124,26 @@ def contrasts_md(reference: Path) -> str:
     return "\n".join(parts)
 
 
+BEGIN, END = "<!-- contrasts from report.csv: begin -->", "<!-- contrasts from report.csv: end -->"
+
+
+def _into_report(reference: Path, text: str) -> None:
+    """The contrasts as the report's last section (replacing an earlier one), marked as
+    added by this script, not by `btbench report`."""
+    report = (reference / "report.md").read_text()
+    if BEGIN in report:
+        report = report[: report.index(BEGIN)].rstrip("\n") + report[report.index(END) + len(END) :]
+    body = text.split("\n", 1)[1].replace("\n## ", "\n### ")
+    block = f"{BEGIN}\n## Contrasts (added by results/reference/csv_contrasts.py)\n{body}\n{END}\n"
+    (reference / "report.md").write_text(report.rstrip("\n") + "\n\n" + block)
+
+
 def main() -> None:
     for name in sys.argv[1:]:
         reference = Path(name)
-        (reference / "contrasts.md").write_text(contrasts_md(reference))
+        text = contrasts_md(reference)
+        (reference / "contrasts.md").write_text(text)
+        _into_report(reference, text)
         table = pd.read_csv(reference / "report.csv")
         if "folder" in table.columns:
             table["folder"] = [_relative(f) for f in table["folder"]]
