@@ -358,8 +358,10 @@ def _region_curve(stream, task, method, stage: int, offset: int) -> pd.DataFrame
         }
         for m, s, r, ret, n in stream.log.region_episodes
     ]
-    columns = ["member", "step", "stage", "region", "return", "length"]
-    return pd.DataFrame(rows, columns=columns)
+    columns = {"member": "int64", "step": "int64", "stage": "int64", "region": "object"}
+    columns |= {"return": "float64", "length": "int64"}
+    # Typed, so that a stage in which no region episode ended concatenates as numbers.
+    return pd.DataFrame(rows, columns=list(columns)).astype(columns)
 
 
 def _episode_curve(stream, stage: int, offset: int) -> pd.DataFrame:
@@ -375,5 +377,6 @@ def _episode_curve(stream, stage: int, offset: int) -> pd.DataFrame:
         }
         for m, s, ret, n, ok, bad in stream.log.task_episodes
     ]
-    columns = ["member", "step", "stage", "return", "length", "success", "failure"]
-    return pd.DataFrame(rows, columns=columns)
+    columns = {"member": "int64", "step": "int64", "stage": "int64", "return": "float64"}
+    columns |= {"length": "int64", "success": "bool", "failure": "bool"}
+    return pd.DataFrame(rows, columns=list(columns)).astype(columns)

@@ -20,11 +20,15 @@ from btbench.tasks.pushbox.env import (
 )
 from btbench.tasks.pushbox.gates import GATES, GatesBatch, GatesConfig, exit_distance, in_pen
 from btbench.tasks.pushbox.manual import push_manual
+from btbench.tasks.pushbox.v1 import V1
 
 ENV_ID = "btbench/PushBox-v0"
+V1_ENV_ID = "btbench/PushBox-v1"
 GATES_ENV_ID = "btbench/PushBoxGates-v0"
 if ENV_ID not in gym.registry:
     gym.register(id=ENV_ID, entry_point="btbench.tasks.pushbox.env:PushBoxEnv")
+if V1_ENV_ID not in gym.registry:
+    gym.register(id=V1_ENV_ID, entry_point="btbench.tasks.pushbox.v1:PushBoxV1Env")
 if GATES_ENV_ID not in gym.registry:
     gym.register(id=GATES_ENV_ID, entry_point="btbench.tasks.pushbox.gates:PushBoxGatesEnv")
 
@@ -95,11 +99,16 @@ PAPER_TABLE2 = {
 _COLUMNS = ("accumulated_reward", "success_duration", "failure_duration", "success_rate")
 
 
-def pushbox(config: PushBoxConfig = CONFIG) -> EnvTask:
+def pushbox(
+    config: PushBoxConfig = CONFIG,
+    name: str = "pushbox",
+    env_id: str = ENV_ID,
+    description: str = "MuJoCo push-box (Section V): Move To -> Push, Table I rewards",
+) -> EnvTask:
     return EnvTask(
-        name="pushbox",
-        description="MuJoCo push-box (Section V): Move To -> Push, Table I rewards",
-        env_id=ENV_ID,
+        name=name,
+        description=description,
+        env_id=env_id,
         make_batch=lambda n: PushBoxBatch(n, config),
         bt=push_bt(config),
         region_order=("move to", "push"),
@@ -109,6 +118,17 @@ def pushbox(config: PushBoxConfig = CONFIG) -> EnvTask:
         paper_table={k: dict(zip(_COLUMNS, v, strict=True)) for k, v in PAPER_TABLE2.items()},
         given_controllers={"push-manual": _push_manual(config)},
         boundary_distance=lambda region, obs: box_distance(obs, config),
+    )
+
+
+def pushbox_v1() -> EnvTask:
+    """PushBox-v1 (btbench.tasks.pushbox.v1): the agent never starts near the box, the box
+    rotates, a goal rectangle on a random edge, episodes about as long as the paper's."""
+    return pushbox(
+        V1,
+        name="pushbox-v1",
+        env_id=V1_ENV_ID,
+        description="MuJoCo push-box v1 (Section V, closer to the paper): Move To -> Push",
     )
 
 
@@ -143,6 +163,7 @@ def pushbox_gates(config: GatesConfig = GATES) -> EnvTask:
 
 __all__ = [
     "ENV_ID",
+    "V1_ENV_ID",
     "GATES_ENV_ID",
     "PushBoxEnv",
     "gates_bt",
@@ -151,4 +172,5 @@ __all__ = [
     "push_bt",
     "pushbox",
     "pushbox_gates",
+    "pushbox_v1",
 ]

@@ -17,6 +17,7 @@ from btbench.tasks.pushbox.env import (
     AGENT,
     BOX,
     CONFIG,
+    POSITIONS,
     PushBoxConfig,
     distance_to_goal,
     observe,
@@ -84,7 +85,8 @@ class PushBoxBatch:
         restart the progress measure from there; returns the observations."""
         slots = np.asarray(slots, dtype=np.int64)
         qpos, qvel = self.qpos, self.qvel
-        qpos[slots] = np.concatenate([np.atleast_2d(agent), np.atleast_2d(box)], axis=1)
+        qpos[slots] = 0.0  # a rotating box (v1) starts square to the axes
+        qpos[slots, POSITIONS] = np.concatenate([np.atleast_2d(agent), np.atleast_2d(box)], axis=1)
         qvel[slots] = 0.0
         if velocity is not None:
             qvel[slots, AGENT] = velocity

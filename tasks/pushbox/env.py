@@ -46,6 +46,8 @@ class PushBoxConfig:
     agent_margin: float = 0.2  # m, agent starts at least this far from every edge
     start_gap: float = 0.5  # m, minimum start distance between agent and box centres
     max_speed: float = 3.0  # m/s, velocity observation scale
+    box_rotates: bool = False  # v1: a hinge about z lets the box turn when pushed off-centre
+    yaw_damping: float = 0.0  # N m s/rad, rotational friction of the box on the floor
 
     @property
     def push_distance(self) -> float:
@@ -66,6 +68,11 @@ CONFIG = PushBoxConfig()
 def mjcf(config: PushBoxConfig, walls: str = "") -> str:
     c = config
     h = c.box_side / 2
+    yaw = (
+        f'\n      <joint name="box_yaw" type="hinge" axis="0 0 1" damping="{c.yaw_damping}"/>'
+        if c.box_rotates
+        else ""
+    )
     return f"""
 <mujoco model="pushbox">
   <option timestep="{c.timestep}" gravity="0 0 0" integrator="implicitfast">
@@ -88,7 +95,7 @@ def mjcf(config: PushBoxConfig, walls: str = "") -> str:
       <joint name="box_x" type="slide" axis="1 0 0" damping="{c.box_damping}"
              frictionloss="{c.box_friction}"/>
       <joint name="box_y" type="slide" axis="0 1 0" damping="{c.box_damping}"
-             frictionloss="{c.box_friction}"/>
+             frictionloss="{c.box_friction}"/>{yaw}
       <geom name="box" type="box" size="{h} {h} {h}" mass="{c.box_mass}" rgba="0.9 0.1 0.1 1"/>
     </body>
   </worldbody>
@@ -100,8 +107,8 @@ def mjcf(config: PushBoxConfig, walls: str = "") -> str:
 """
 
 
-# qpos / qvel layout of the model: agent x, agent y, box x, box y.
-AGENT, BOX = slice(0, 2), slice(2, 4)
+# qpos / qvel layout of the model: agent x, agent y, box x, box y (then, on v1, the box's yaw).
+AGENT, BOX, POSITIONS = slice(0, 2), slice(2, 4), slice(0, 4)
 
 
 def goal_rectangles(edge: np.ndarray, offset: np.ndarray, config: PushBoxConfig) -> np.ndarray:
@@ -169,7 +176,7 @@ def outcome(
     """Rewards and termination of a control step; also the new box-to-goal distance."""
     distance = distance_to_goal(qpos[:, BOX], goal)
     progress = (prev_distance - distance) / start_distance
-    outside = np.abs(qpos).max(axis=1) > config.half_size
+    outside = np.abs(qpos[:, POSITIONS]).max(axis=1) > config.half_size
     success = (distance == 0.0) & ~outside
     failure = outside
     reward = STEP_COST + progress + SUCCESS_REWARD * success + FAILURE_REWARD * failure

@@ -1,0 +1,70 @@
+"""`btbench/PushBox-v1`: the paper's push-box scene (Section V) as closely as MuJoCo allows
+(issue 22); `btbench/PushBox-v0` and its references stay as they are.
+
+What changes from v0, each for a reason the audit of v0 found:
+- the agent never starts inside the Push region (on v0 about 38% of episodes did, so Move To
+  and its hand-over, what vf-chaining is about, were skipped there): agent and box centres
+  start at least `start_gap` > `push_distance` apart;
+- the box slides and rotates (a hinge about z with rotational damping, second-order with
+  friction like its slides), so a push off its centre turns it;
+- the goal is a rectangle (1.5 m along the edge, 0.6 m deep) at a random place on a randomly
+  chosen edge, not the whole edge;
+- a 5 m plane, the agent's top speed 2.5 m/s and 50 Hz control, so that an approach and a push
+  take about as many steps as the paper's episodes (about 200 for a success) and the local
+  Move To arrives at full speed;
+- the 8-dim observation (the box's orientation is not observed, as in the paper) and Table I's
+  rewards, failure when the agent or the box leaves the plane: as v0.
+The numbers are starting points for the calibration on calibration seeds with pi_A and pi_E
+only (results/calibration/pushbox-v1.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from btbench.tasks.pushbox.env import PushBoxConfig, PushBoxEnv, distance_to_goal, goal_rectangles
+
+
+@dataclass(frozen=True)
+class PushBoxV1Config(PushBoxConfig):
+    half_size: float = 2.5  # a 5 m plane
+    agent_damping: float = 2.0  # top speed force_scale / damping = 2.5 m/s
+    box_rotates: bool = True
+    yaw_damping: float = 0.05  # N m s/rad
+    frame_skip: int = 2  # 50 Hz control
+    time_limit: int = 750  # control steps (15 s)
+    goal_width: float = 1.5  # m along its edge
+    box_margin: float = 1.0  # m from every edge
+    start_gap: float = 1.1  # m between agent and box centres: outside the Push region (1 m)
+    max_speed: float = 3.0
+
+    def layouts(self, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+        """A goal rectangle on a random edge at a random offset; the box anywhere clear of it;
+        the agent anywhere at least `start_gap` from the box (never in the Push region)."""
+        edge = rng.integers(0, 4, size=n)
+        reach = self.half_size - self.goal_width / 2
+        goal = goal_rectangles(edge, rng.uniform(-reach, reach, size=n), self)
+        box = np.empty((n, 2))
+        agent = np.empty((n, 2))
+        box_edge = self.half_size - self.box_margin
+        agent_edge = self.half_size - self.agent_margin
+        for i in range(n):
+            while True:
+                box[i] = rng.uniform(-box_edge, box_edge, 2)
+                if distance_to_goal(box[i : i + 1], goal[i : i + 1])[0] > 0.1:
+                    break
+            while True:
+                agent[i] = rng.uniform(-agent_edge, agent_edge, 2)
+                if np.linalg.norm(agent[i] - box[i]) >= self.start_gap:
+                    break
+        return {"goal": goal, "box": box, "agent": agent}
+
+
+V1 = PushBoxV1Config()
+
+
+class PushBoxV1Env(PushBoxEnv):
+    def __init__(self, config: PushBoxV1Config = V1, render_mode: str | None = None) -> None:
+        super().__init__(config, render_mode)

@@ -1,0 +1,109 @@
+"""PushBox-v1 (issue 22): gymnasium compliance, starts outside the Push region, a box that
+rotates, determinism, and the batched core equal to the env step by step."""
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils.env_checker import check_env
+
+from btbench import registry
+from btbench.tasks.pushbox import V1_ENV_ID, near_box
+from btbench.tasks.pushbox.batch import PushBoxBatch
+from btbench.tasks.pushbox.env import distance_to_goal
+from btbench.tasks.pushbox.manual import push_manual
+from btbench.tasks.pushbox.v1 import V1
+
+
+def test_env_checker_passes_and_the_box_has_a_yaw_joint():
+    env = gym.make(V1_ENV_ID)
+    check_env(env.unwrapped, skip_render_check=True)
+    raw = env.unwrapped
+    assert raw.model.nq == 5 and raw.model.joint("box_yaw").type == 3  # mjJNT_HINGE
+    assert env.observation_space.shape == (8,)
+
+
+def test_no_start_inside_the_push_region_over_10000_resets():
+    batch = PushBoxBatch(10_000, V1)
+    obs = batch.reset(np.arange(10_000), list(range(10_000)))
+    assert not near_box(obs, V1).any()
+    gap = np.linalg.norm(batch.qpos[:, 0:2] - batch.qpos[:, 2:4], axis=1)
+    assert gap.min() >= V1.start_gap > V1.push_distance
+    # ... and the box never starts in its goal, every goal is a rectangle shorter than an edge.
+    assert (distance_to_goal(batch.qpos[:, 2:4], batch.goal) > 0).all()
+    extent = np.maximum(batch.goal[:, 2] - batch.goal[:, 0], batch.goal[:, 3] - batch.goal[:, 1])
+    assert np.allclose(extent, V1.goal_width) and V1.goal_width < 2 * V1.half_size
+    assert len(np.unique(np.round(batch.goal, 6), axis=0)) > 1_000  # at random places
+
+
+def test_an_off_centre_push_turns_the_box():
+    batch = PushBoxBatch(2, V1)
+    batch.reset(np.arange(2), [0, 1])
+    # The agent 0.5 m left of the box, level with its centre (slot 0) or 0.15 m above (slot 1),
+    # pushed to the right at full force.
+    batch.place(np.arange(2), np.array([[-0.5, 0.0], [-0.5, 0.15]]), np.zeros((2, 2)))
+    for _ in range(40):
+        batch.step(np.array([[1.0, 0.0], [1.0, 0.0]], dtype=np.float32))
+    yaw = batch.qpos[:, 4]
+    assert abs(yaw[0]) < 1e-6  # a centred push moves it straight
+    assert abs(yaw[1]) > 0.1  # one off its centre turns it
+    assert (batch.qpos[:, 2] > 0.2).all()  # both boxes moved
+
+
+def test_same_seed_same_episode_on_the_env_and_the_batched_path():
+    env_a, env_b = gym.make(V1_ENV_ID).unwrapped, gym.make(V1_ENV_ID).unwrapped
+    batch = registry.task("pushbox-v1").make_batch(2)
+    obs_a, _ = env_a.reset(seed=21)
+    obs_b, _ = env_b.reset(seed=21)
+    obs_batch = batch.reset(np.arange(2), [21, 22])
+    assert np.array_equal(obs_a, obs_b) and np.array_equal(obs_a, obs_batch[0])
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        # The manual push: contacts with the box and its rotation happen in this episode.
+        action = push_manual(obs_a[None], V1)[0] + rng.normal(0.0, 0.2, 2).astype(np.float32)
+        a, b = env_a.step(action), env_b.step(action)
+        c = batch.step(np.stack([action, action]))
+        assert np.array_equal(a[0], b[0]) and a[1] == b[1]
+        assert np.array_equal(a[0], c[0][0]) and a[1] == c[1][0] and a[2] == c[2][0]
+        assert np.array_equal(env_a.data.qpos, batch.qpos[0])
+        obs_a = a[0]
+        if a[2] or a[3]:
+            break
+    assert abs(env_a.data.qpos[4]) > 0.0  # the box turned on the way
+
+
+def test_the_move_to_and_manual_push_succeed_in_about_the_papers_episode_length():
+    # A straight full-force Move To, then the manual push: most succeed, in about as many
+    # steps as the paper's successes (204-248 on average).
+    n = 200
+    core = registry.task("pushbox-v1").make_batch(n)
+    obs = core.reset(np.arange(n), list(range(n)))
+    ended = np.zeros(n, dtype=bool)
+    lengths, successes = [], 0
+    for _ in range(V1.time_limit):
+        action = push_manual(obs, V1)
+        far = ~near_box(obs, V1)
+        heading = obs[:, 6:8] / np.maximum(np.linalg.norm(obs[:, 6:8], axis=1, keepdims=True), 1e-9)
+        action[far] = heading[far]
+        obs, _, terminated, truncated, info = core.step(action)
+        for i in np.flatnonzero((terminated | truncated) & ~ended):
+            ended[i] = True
+            if info["is_success"][i]:
+                successes += 1
+                lengths.append(core.steps[i])
+        if ended.all():
+            break
+    assert successes > 0.7 * n
+    assert 150 < np.median(lengths) < 300
+
+
+def test_a_stage_in_which_no_region_episode_ends_still_gives_numeric_curves():
+    # vf-chained's second stage here is one chunk of 4 x 64 steps: no Move To episode of
+    # several hundred steps ends in it. Its curves must still concatenate as numbers (the
+    # report refuses a `step` column of objects).
+    from btbench.sb3.budget import Budget
+    from btbench.sb3.train import train
+
+    budget = Budget.from_dict({"steps": 384, "n_envs": 4, "n_steps": 64, "checkpoints": 1})
+    vf = registry.method_class("vf-chained")()
+    trained = train(registry.task("pushbox-v1"), vf, (), budget, seed=0, progress=False)
+    for table in (trained.curves, trained.episodes):
+        assert all(str(table[c].dtype) == "int64" for c in ("step", "stage", "length"))
