@@ -186,3 +186,20 @@ def test_contrast_of_the_declared_default_rules_is_in_every_learned_task():
         for rule in task.contrasts:
             contrasts.parse_rule(rule)
     assert np.all([registry.task("pushbox").contrasts == contrasts.DEFAULT_RULES])
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "problem"),
+    [
+        ("contrasts", [["A"]], "contrasts is not a list of [A, B] configuration names"),
+        ("contrasts", "A - B", "contrasts is not a list of [A, B] configuration names"),
+        ("calibration_seeds", [0, "1"], "calibration_seeds is not a list of integers"),
+    ],
+)
+def test_a_malformed_sweep_json_is_ignored_with_the_reason(tmp_path, field, value, problem):
+    import json
+
+    from btbench.report_input import read_sweep
+
+    (tmp_path / "sweep.json").write_text(json.dumps({"suite": "s", field: value}))
+    assert read_sweep(tmp_path) == ({}, problem)
