@@ -80,8 +80,6 @@ class SharedStream:
         starts = [seed * 100_003 + i for seed in seeds for i in range(n_envs)]
         self.obs = self.core.reset(np.arange(n), starts)
         self.steps = 0
-        # Env steps per member and region (the region a step was taken in), for the manifest.
-        self.region_steps = np.zeros((len(seeds), max(controllers) + 1), dtype=np.int64)
         self.log = StreamLog()
         self._region_return = np.zeros(n)
         self._region_length = np.zeros(n, dtype=np.int64)
@@ -141,7 +139,6 @@ class SharedStream:
                     store[r].add(obs[idx], raw, reward, next_obs[idx], ends, member)
                 self._region_return[idx] += reward
                 self._region_length[idx] += 1
-                self.region_steps[:, r] += np.bincount(member, minlength=len(self.region_steps))
                 finished = idx[ends | truncated[idx]]
                 for i in finished:
                     self.log.region_episodes.append(

@@ -181,6 +181,8 @@ def train_group(
         chunk = budget.n_steps * budget.n_envs
         while stream.steps < stage.steps and len(diverged) < len(seeds):
             batches = stream.collect(budget.n_steps)
+            for r, batch in batches.items():  # a chunk's env steps, by the region taken in
+                region_steps[:, r] += np.bincount(batch.members, minlength=len(seeds))
             remaining = 1.0 - stream.steps / stage.steps
             for r in sorted((learning | evaluating) & set(batches)):
                 check = _Divergence(task, r, stream.steps, seeds, diverged, controllers)
@@ -199,7 +201,6 @@ def train_group(
         for r, role in stage.roles.items():
             if role == LEARN:
                 final[r] = controllers[r]
-        region_steps[:, : stream.region_steps.shape[1]] += stream.region_steps
         offset = done_steps - stream.steps
         curves.append(_region_curve(stream, task, method, stage_index, offset))
         episodes.append(_episode_curve(stream, stage_index, offset))
