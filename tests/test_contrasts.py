@@ -1,7 +1,6 @@
 """Fair comparisons (issue 21): contrasts found by the task's rules, paired by seed and layout,
 equal budgets checked and planned, rows named by what they ran, calibration seeds held out."""
 
-import numpy as np
 import pandas as pd
 import pytest
 
@@ -177,15 +176,15 @@ def test_bad_seed_sets_and_contrasts_are_refused(extra, message):
         suite.parse(_suite(**extra))
 
 
-def test_contrast_of_the_declared_default_rules_is_in_every_learned_task():
-    for name in ("pushbox", "pushbox-gates", "metaworld:push-v3"):
-        try:
-            task = registry.task(name)
-        except Exception:  # noqa: BLE001  a family may be absent
-            continue
-        for rule in task.contrasts:
-            contrasts.parse_rule(rule)
-    assert np.all([registry.task("pushbox").contrasts == contrasts.DEFAULT_RULES])
+@pytest.mark.parametrize("name", ["pushbox", "pushbox-v1", "pushbox-gates", "metaworld-push"])
+def test_every_learned_task_declares_the_default_rules(name):
+    task = registry.task(name)
+    assert task.contrasts == contrasts.DEFAULT_RULES
+    assert [contrasts.parse_rule(rule)[1:] for rule in task.contrasts] == [
+        ("local", False),
+        ("cooperative-critic", True),
+        ("single", False),
+    ]
 
 
 @pytest.mark.parametrize(
