@@ -22,8 +22,7 @@ from pathlib import Path, PurePosixPath
 
 import pandas as pd
 
-from btbench import contrasts, registry
-from btbench.report_env import _forest_figure, _seed_list, contrast_table
+from btbench import contrasts, registry, report_env
 from btbench.report_input import _display_name
 from btbench.suite import slug
 
@@ -36,53 +35,27 @@ def _relative(folder: str) -> str:
     return str(PurePosixPath(*parts[-3:])) if len(parts) >= 3 else str(folder)
 
 
-def _configs(rows: pd.DataFrame) -> list[contrasts.Config]:
-    out = []
-    for label, group in rows.groupby("label", sort=False):
-        first = group.iloc[0]
-        episodes = {
-            int(r.seed): pd.DataFrame(
-                {
-                    "seed": [0],  # one pseudo-episode per seed: its means (pairs by seed only)
-                    "success": [float(r.success_rate)],
-                    "accumulated_reward": [float(r.accumulated_reward)],
-                }
-            )
-            for r in group.itertuples()
-        }
-        given = tuple(g for g in str(first["given"]).split(",") if g and g != "nan")
-        out.append(
-            contrasts.Config(
-                label=str(label),
-                method=str(first["method"]),
-                given=given,
-                algorithm=str(first["algorithm"]),
-                tier=str(first["tier"]),
-                episodes=episodes,
-                env_steps=float(group["steps"].mean()),
+def _runs(rows: pd.DataFrame) -> list[report_env.Run]:
+    """The CSV's rows as the report's runs: one pseudo-episode per run holding its means (so
+    a contrast pairs them by seed only) and its total env steps."""
+    runs = []
+    for r in rows.itertuples():
+        episodes = pd.DataFrame(
+            {
+                "seed": [0],
+                "success": [float(r.success_rate)],
+                "accumulated_reward": [float(r.accumulated_reward)],
+            }
+        )
+        tables = {"episodes": episodes, "metrics": pd.DataFrame([{"env_steps": float(r.steps)}])}
+        given = tuple(g for g in str(r.given).split(",") if g and g != "nan")
+        params = json.loads(r.params)
+        runs.append(
+            report_env.Run(
+                r.label, r.method, given, int(r.seed), tables, r.algorithm, params, r.tier
             )
         )
-    return out
-
-
-def _identities(rows: pd.DataFrame) -> list[str]:
-    lines = [
-        "| configuration | method | parameters | given | algorithm | tier | seeds | "
-        "env steps per seed |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for label, group in rows.groupby("label", sort=False):
-        first = group.iloc[0]
-        params = json.loads(first["params"])
-        shown = ", ".join(f"{k}={v}" for k, v in sorted(params.items())) or "defaults"
-        given = str(first["given"]) if str(first["given"]) != "nan" else "none"
-        steps = ", ".join(f"{s:,.0f}" for s in sorted(set(group["steps"])))
-        seeds = _seed_list(sorted(int(s) for s in group["seed"]))
-        lines.append(
-            f"| {label} | {first['method']} | {shown} | {given or 'none'} | "
-            f"{first['algorithm']} | {first['tier']} | {seeds} | {steps} |"
-        )
-    return lines
+    return runs
 
 
 def contrasts_md(reference: Path) -> str:
@@ -103,21 +76,20 @@ def contrasts_md(reference: Path) -> str:
         "",
     ]
     for task, group in rows.groupby("task", sort=True):
-        rules = registry.task(str(task)).contrasts
-        found = contrasts.rows(_configs(group), rules)
-        parts += [f"## {task}", "", *_identities(group), ""]
-        shown = sorted({int(s) for s in group["seed"]} & CALIBRATION_SEEDS)
-        if shown:
+        runs = _runs(group)
+        found = contrasts.rows(
+            report_env._contrast_configs(runs), registry.task(str(task)).contrasts
+        )
+        parts += [f"## {task}", "", *report_env.identities(runs, CALIBRATION_SEEDS)]
+        if found:
             parts += [
-                f"Warning: seeds {', '.join(map(str, shown))} are calibration seeds of the "
-                "built-in suites (used while tuning the scene or the settings): these results "
-                "are not held out; with 3 seeds a 95% interval over seeds is their range.",
+                "Contrasts (A - B, paired by seed):",
+                "",
+                *report_env.contrast_table(found),
                 "",
             ]
-        if found:
-            parts += ["Contrasts (A - B, paired by seed):", "", *contrast_table(found), ""]
             figure = reference / "figures" / f"{slug(str(task))}_contrasts_by_seed.png"
-            if _forest_figure(str(task), found, figure) is not None:
+            if report_env._forest_figure(str(task), found, figure) is not None:
                 parts += [f"![{figure.stem}](figures/{figure.name})", ""]
         else:
             parts += ["No contrast of the task's rules has both sides here.", ""]
