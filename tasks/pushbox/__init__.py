@@ -104,6 +104,7 @@ def pushbox(
     name: str = "pushbox",
     env_id: str = ENV_ID,
     description: str = "MuJoCo push-box (Section V): Move To -> Push, Table I rewards",
+    gamma: float = 0.99,
 ) -> EnvTask:
     return EnvTask(
         name=name,
@@ -118,7 +119,13 @@ def pushbox(
         paper_table={k: dict(zip(_COLUMNS, v, strict=True)) for k, v in PAPER_TABLE2.items()},
         given_controllers={"push-manual": _push_manual(config)},
         boundary_distance=lambda region, obs: box_distance(obs, config),
+        gamma=gamma,
     )
+
+
+# v0's discount, 0.99 per step at 20 Hz, is a horizon of 5 s; at v1's 50 Hz the same horizon in
+# seconds is 0.99 ** (20 / 50) per step (calibration decision 3, results/calibration/pushbox-v1.md).
+V1_GAMMA = 0.996
 
 
 def pushbox_v1() -> EnvTask:
@@ -129,6 +136,7 @@ def pushbox_v1() -> EnvTask:
         name="pushbox-v1",
         env_id=V1_ENV_ID,
         description="MuJoCo push-box v1 (Section V, closer to the paper): Move To -> Push",
+        gamma=V1_GAMMA,
     )
 
 
