@@ -71,8 +71,8 @@ def test_same_seed_same_episode_on_the_env_and_the_batched_path():
 
 
 def test_the_move_to_and_manual_push_succeed_in_about_the_papers_episode_length():
-    # A straight full-force Move To, then the manual push: most succeed, in about as many
-    # steps as the paper's successes (204-248 on average).
+    # A straight full-force Move To, then the manual push: most succeed, in about as many of the
+    # paper's 50 Hz steps as its successes (204-248 on average): 5 to a 10 Hz decision.
     n = 200
     core = registry.task("pushbox-v1").make_batch(n)
     obs = core.reset(np.arange(n), list(range(n)))
@@ -92,7 +92,8 @@ def test_the_move_to_and_manual_push_succeed_in_about_the_papers_episode_length(
         if ended.all():
             break
     assert successes > 0.7 * n
-    assert 150 < np.median(lengths) < 300
+    assert V1.paper_steps_per_step == 5
+    assert 150 < np.median(lengths) * V1.paper_steps_per_step < 300
 
 
 def test_a_stage_in_which_no_region_episode_ends_still_gives_numeric_curves():

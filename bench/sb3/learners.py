@@ -167,6 +167,11 @@ class SeedGroup:
         for _, rows, controller in self._each(batch.members):
             controller.train_value(rows_of(batch, rows))
 
+    def remember(self, obs: np.ndarray, returns: np.ndarray, members: np.ndarray) -> None:
+        """Hand each member its hand-over entries (GivenController.remember)."""
+        for _, rows, controller in self._each(members):
+            controller.remember(obs[rows], returns[rows])
+
     def finite(self) -> np.ndarray:
         """(K,) whether each member's parameters are all finite."""
         return np.array([_finite(c.policy.parameters()) for c in self.controllers])
@@ -271,15 +276,18 @@ class PPOController:
         """Policy evaluation: the PPO value loss alone on TD(lambda) targets (GAE returns). The
         value network is separate from the policy's (SB3's MlpPolicy), so the actions do not
         change: Adam steps only parameters that received a gradient."""
+        self._fit_value(batch.obs, batch.returns)
+
+    def _fit_value(self, obs: np.ndarray, targets: np.ndarray) -> None:
         model = self.model
         policy = model.policy
         policy.set_training_mode(True)
-        obs = th.as_tensor(batch.obs, dtype=th.float32)
-        returns = th.as_tensor(batch.returns, dtype=th.float32)
+        returns = th.as_tensor(targets, dtype=th.float32)
+        obs = th.as_tensor(obs, dtype=th.float32)
         generator = np.random.default_rng(self.updates)
         for _ in range(model.n_epochs):
-            order = generator.permutation(len(batch))
-            for start in range(0, len(batch), model.batch_size):
+            order = generator.permutation(len(returns))
+            for start in range(0, len(order), model.batch_size):
                 take = order[start : start + model.batch_size]
                 values = policy.predict_values(obs[take]).flatten()
                 loss = model.vf_coef * F.mse_loss(returns[take], values)
@@ -294,15 +302,35 @@ class PPOController:
         self.model.save(path)
 
 
+ENTRY_MEMORY = 4096  # hand-over entries a given controller's value fit keeps (per seed)
+
+
 class GivenController(PPOController):
-    """A given controller: its own actions; a critic trained by the value loss only (TD(lambda)
-    targets from GAE), i.e. policy evaluation (Lemma 2, Remark 1)."""
+    """A given controller: its own actions; a critic trained by the value loss only, i.e.
+    policy evaluation (Lemma 2, Remark 1), where it is read: on TD(lambda) targets (GAE returns)
+    of the stream's visits and on the Monte Carlo returns of the last `ENTRY_MEMORY` hand-over
+    entries (stream.py), each update fitting both together. An entry is one state in a region
+    episode of hundreds, so TD alone leaves the value at the hand-overs to generalisation
+    (issue 22: on push-v3 it said -0.58..0.38 where the expert's return was 1.51)."""
 
     given = True
+    entry_memory = ENTRY_MEMORY
 
     def __init__(self, controller: EnvGivenController, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.controller = controller
+        self.entry_obs = np.zeros((0, *self.model.observation_space.shape), dtype=np.float32)
+        self.entry_returns = np.zeros(0)
+
+    def remember(self, obs: np.ndarray, returns: np.ndarray) -> None:
+        """Keep hand-over entries with their Monte Carlo returns (the newest ENTRY_MEMORY)."""
+        keep = max(len(self.entry_returns) + len(returns) - self.entry_memory, 0)
+        self.entry_obs = np.concatenate([self.entry_obs, obs])[keep:]
+        self.entry_returns = np.concatenate([self.entry_returns, returns])[keep:]
+
+    def train_value(self, batch: Batch) -> None:
+        obs = np.concatenate([batch.obs, self.entry_obs])
+        self._fit_value(obs, np.concatenate([batch.returns, self.entry_returns]))
 
     def act(
         self, obs: np.ndarray, deterministic: bool = False, envs: np.ndarray | None = None

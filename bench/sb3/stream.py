@@ -9,6 +9,13 @@ failure ends it with the task's success or failure reward, and a time-out ends i
 on-policy learner (PPO); an off-policy learner (SAC) gets the transitions with `dones` marking
 the ends of its region's episodes.
 
+A given controller's value is read where the previous region hands over to it, states that are
+one in a region episode of hundreds in the stream: so the stream follows every episode of a
+given controller's region that starts at a hand-over (a forward crossing into it) and records
+its entry state with the discounted return of the episode from there (Monte Carlo: the given
+controller and the env are fixed, bootstrapped only at a time-out); `take_entries` hands them
+over for the controller's value fit (GivenController.remember).
+
 A seed group (several seeds of one configuration trained together) shares one stream: member
 k owns env slots k * n .. k * n + n - 1, reset from its own seeds, and every row handed to a
 controller carries its member, so each member's episodes are those of its seed alone.
@@ -85,6 +92,14 @@ class SharedStream:
         self._region_length = np.zeros(n, dtype=np.int64)
         self._task_return = np.zeros(n)
         self._task_length = np.zeros(n, dtype=np.int64)
+        # Hand-over episodes followed (module docstring): the region followed (-1: none), the
+        # entry state, the discounted return so far and the discount of the next reward.
+        self._follow = {r for r, c in controllers.items() if getattr(c, "given", False)}
+        self._entry_region = np.full(n, -1, dtype=np.int64)
+        self._entry_obs = np.zeros_like(self._obs)
+        self._entry_return = np.zeros(n)
+        self._entry_discount = np.ones(n)
+        self._entries: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
 
     @property
     def obs(self) -> np.ndarray:
@@ -135,8 +150,12 @@ class SharedStream:
                         next_values[live] = self.controllers[r].value(next_obs[on], member[live])
                     columns = (values, log_probs, next_values, ends, end, idx, member)
                     store[r].add(obs[idx], raw, reward, *columns)
+                    if r in self._follow:
+                        self._accumulate(r, idx, reward, ends, truncated[idx], next_values)
                 else:
                     store[r].add(obs[idx], raw, reward, next_obs[idx], ends, member)
+                if forward.any():  # after the step is added: it may end a followed episode
+                    self._enter(idx[forward], nr[forward], next_obs)
                 self._region_return[idx] += reward
                 self._region_length[idx] += 1
                 finished = idx[ends | truncated[idx]]
@@ -167,6 +186,7 @@ class SharedStream:
                 )
             self._task_return[done] = 0.0
             self._task_length[done] = 0
+            self._entry_region[done] = -1  # a hand-over at the task's last step is not followed
             if done.any():
                 self.core.reset(np.flatnonzero(done))
                 next_obs = self.core.observe()
@@ -174,6 +194,47 @@ class SharedStream:
             self._obs, self._region = next_obs, next_region
         self.steps += n_steps * self.per_member
         return {r: self._batch(r, store[r]) for r in self.controllers if len(store[r])}
+
+    def _enter(self, slots: np.ndarray, regions: np.ndarray, next_obs: np.ndarray) -> None:
+        """Start following the episodes that `slots` begin in `regions` at a hand-over."""
+        pick = np.isin(regions, list(self._follow))
+        slots = slots[pick]
+        self._entry_region[slots] = regions[pick]
+        self._entry_obs[slots] = next_obs[slots]
+        self._entry_return[slots] = 0.0
+        self._entry_discount[slots] = 1.0
+
+    def _accumulate(
+        self,
+        region: int,
+        idx: np.ndarray,
+        reward: np.ndarray,
+        ends: np.ndarray,
+        truncated: np.ndarray,
+        next_values: np.ndarray,
+    ) -> None:
+        """Add a step of region `region` to the hand-over episodes followed; record the ended."""
+        on = self._entry_region[idx] == region
+        slots = idx[on]
+        self._entry_return[slots] += self._entry_discount[slots] * reward[on]
+        self._entry_discount[slots] *= self.controllers[region].gamma
+        cut = truncated[on] & ~ends[on]  # a time-out: bootstrapped with the region's value
+        self._entry_return[slots[cut]] += self._entry_discount[slots[cut]] * next_values[on][cut]
+        closed = slots[ends[on] | truncated[on]]
+        if closed.size:
+            record = (self._entry_obs[closed], self._entry_return[closed], self.members[closed])
+            self._entries.setdefault(region, []).append(record)
+            self._entry_region[closed] = -1
+
+    def take_entries(self) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Region -> (entry states, their discounted returns, members) of the hand-over
+        episodes that ended since the last call."""
+        out = {
+            r: tuple(np.concatenate(c) for c in zip(*parts, strict=True))
+            for r, parts in self._entries.items()
+        }
+        self._entries = {}
+        return out
 
     def _batch(self, region: int, transitions: _Transitions) -> Batch | Replay:
         controller = self.controllers[region]

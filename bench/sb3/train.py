@@ -183,6 +183,8 @@ def train_group(
             batches = stream.collect(budget.n_steps)
             for r, batch in batches.items():  # a chunk's env steps, by the region taken in
                 region_steps[:, r] += np.bincount(batch.members, minlength=len(seeds))
+            for r, (obs, returns, members) in stream.take_entries().items():
+                controllers[r].remember(obs, returns, members)
             remaining = 1.0 - stream.steps / stage.steps
             for r in sorted((learning | evaluating) & set(batches)):
                 check = _Divergence(task, r, stream.steps, seeds, diverged, controllers)

@@ -19,7 +19,7 @@ from btbench.tasks.pushbox.env import (
     observe,
 )
 from btbench.tasks.pushbox.gates import GATES, GatesBatch, GatesConfig, exit_distance, in_pen
-from btbench.tasks.pushbox.manual import push_manual
+from btbench.tasks.pushbox.manual import noisy_move_to, push_manual
 from btbench.tasks.pushbox.v1 import V1
 
 ENV_ID = "btbench/PushBox-v0"
@@ -104,7 +104,6 @@ def pushbox(
     name: str = "pushbox",
     env_id: str = ENV_ID,
     description: str = "MuJoCo push-box (Section V): Move To -> Push, Table I rewards",
-    gamma: float = 0.99,
 ) -> EnvTask:
     return EnvTask(
         name=name,
@@ -117,15 +116,9 @@ def pushbox(
         probe_observations=lambda: probe_observations(config),
         probe_layouts=PROBE_LAYOUTS,
         paper_table={k: dict(zip(_COLUMNS, v, strict=True)) for k, v in PAPER_TABLE2.items()},
-        given_controllers={"push-manual": _push_manual(config)},
+        given_controllers=_given(config),
         boundary_distance=lambda region, obs: box_distance(obs, config),
-        gamma=gamma,
     )
-
-
-# v0's discount, 0.99 per step at 20 Hz, is a horizon of 5 s; at v1's 50 Hz the same horizon in
-# seconds is 0.99 ** (20 / 50) per step (calibration decision 3, results/calibration/pushbox-v1.md).
-V1_GAMMA = 0.996
 
 
 def pushbox_v1() -> EnvTask:
@@ -136,7 +129,6 @@ def pushbox_v1() -> EnvTask:
         name="pushbox-v1",
         env_id=V1_ENV_ID,
         description="MuJoCo push-box v1 (Section V, closer to the paper): Move To -> Push",
-        gamma=V1_GAMMA,
     )
 
 
@@ -146,6 +138,16 @@ def _push_manual(config: PushBoxConfig) -> EnvGivenController:
         act=lambda obs: push_manual(obs, config),
         description="straight to the point behind the box, then straight at it",
     )
+
+
+def _given(config: PushBoxConfig) -> dict[str, EnvGivenController]:
+    """Push (Manual), and a noisy scripted Move To for checks of the hand-over."""
+    noisy = EnvGivenController(
+        action="move to",
+        act=lambda obs: noisy_move_to(obs, config),
+        description="straight at the box at a gain set by the layout, plus noise",
+    )
+    return {"push-manual": _push_manual(config), "noisy-move-to": noisy}
 
 
 def pushbox_gates(config: GatesConfig = GATES) -> EnvTask:

@@ -7,6 +7,8 @@ fast arrivals, as in the paper. It reads everything from the observation.
 
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 
 from btbench.tasks.pushbox.env import CONFIG, PushBoxConfig
@@ -38,3 +40,19 @@ def push_manual(obs: np.ndarray, config: PushBoxConfig = CONFIG) -> np.ndarray:
     action = np.where(behind[:, None], towards_box, GAIN * (approach - agent))
     scale = np.maximum(np.abs(action).max(axis=1, keepdims=True), 1.0)
     return (action / scale).astype(np.float32)
+
+
+def noisy_move_to(obs: np.ndarray, config: PushBoxConfig = CONFIG) -> np.ndarray:
+    """A scripted Move To for checks of the hand-over (not the paper's): straight at the box at
+    a gain the layout sets (0.3-1.0 of full force) plus Gaussian noise (std 0.3) drawn from
+    each observation's bytes, so the Push region is entered at a spread of speeds and angles
+    and the same state gives the same action."""
+    agent, _, box = positions(obs, config)
+    gain = 0.3 + 0.7 * np.abs(np.sin(box[:, 0] * 7919.0))
+    to_box = box - agent
+    direction = to_box / np.maximum(np.linalg.norm(to_box, axis=1, keepdims=True), 1e-9)
+    rows = np.ascontiguousarray(obs, dtype=np.float32)
+    noise = np.stack(
+        [np.random.default_rng(zlib.crc32(row.tobytes())).normal(0.0, 0.3, 2) for row in rows]
+    )
+    return np.clip(gain[:, None] * direction + noise, -1.0, 1.0).astype(np.float32)

@@ -9,9 +9,10 @@ What changes from v0, each for a reason the audit of v0 found:
   friction like its slides), so a push off its centre turns it;
 - the goal is a rectangle (1.5 m along the edge, 0.6 m deep) at a random place on a randomly
   chosen edge, not the whole edge;
-- a 5 m plane, the agent's top speed 2.5 m/s and 50 Hz control, so that an approach and a push
-  take about as many steps as the paper's episodes (about 200 for a success) and the local
-  Move To arrives at full speed;
+- a 5 m plane and the agent's top speed 2.5 m/s, so that the local Move To arrives at full
+  speed and an approach and a push take about as long as the paper's episodes (about 200 of
+  ML-Agents' 50 Hz steps for a success); the agent decides at 10 Hz (ML-Agents' default
+  decision period of 5 steps), so a success is about 40-60 decisions;
 - the 8-dim observation (the box's orientation is not observed, as in the paper) and Table I's
   rewards, failure when the agent or the box leaves the plane: as v0.
 The numbers are starting points for the calibration on calibration seeds with pi_A and pi_E
@@ -33,12 +34,19 @@ class PushBoxV1Config(PushBoxConfig):
     agent_damping: float = 2.0  # top speed force_scale / damping = 2.5 m/s
     box_rotates: bool = True
     yaw_damping: float = 0.05  # N m s/rad
-    frame_skip: int = 2  # 50 Hz control
-    time_limit: int = 750  # control steps (15 s)
+    # 10 Hz decisions on 100 Hz physics: ML-Agents' default decision period of 5 academy steps
+    # at Unity's 50 Hz (calibration decision 4, results/calibration/pushbox-v1.md).
+    frame_skip: int = 10
+    time_limit: int = 150  # decisions (15 s, 750 of the paper's 50 Hz steps)
     goal_width: float = 1.5  # m along its edge
     box_margin: float = 1.0  # m from every edge
     start_gap: float = 1.1  # m between agent and box centres: outside the Push region (1 m)
     max_speed: float = 3.0
+
+    @property
+    def paper_steps_per_step(self) -> float:
+        """The paper's steps (ML-Agents academy steps at Unity's 50 Hz) in one decision."""
+        return self.frame_skip * self.timestep / 0.02
 
     def layouts(self, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
         """A goal rectangle on a random edge at a random offset; the box anywhere clear of it;
