@@ -100,7 +100,13 @@ def write(roots: Path | list[Path], out: Path | None = None) -> Report:
     counted = f"{len(table)} runs reported" + (
         f", {len(skipped)} not (listed under Not reported)." if skipped else "."
     )
-    parts = [f"# btbench report: {title}", "", counted, ""] + sections
+    purposes = [
+        f"Tier {escape.markdown(s['tier'])}: {escape.markdown(s['purpose'])}"
+        for s in got.sweeps
+        if s.get("purpose") and s.get("tier")
+    ]
+    parts = [f"# btbench report: {title}", ""] + [p for line in purposes for p in (line, "")]
+    parts += [counted, ""] + sections
     parts += _not_reported(skipped, got.notes)
     figures = grid + figures + profile
     parts += ["## Figures", ""]
@@ -226,6 +232,7 @@ def _env_section(
         rules=loaded.contrasts,
         named=named,
         calibration_seeds=calibration,
+        step_scale=loaded.paper_steps_per_step,
     )
     picture, why = report_env.scene(task, figures / f"{slug(task)}_scene.png")
     if picture is None:

@@ -112,10 +112,12 @@ def section(
     rules: tuple[str, ...] = (),
     named: list[tuple[str, str]] | None = None,
     calibration_seeds: set[int] | None = None,
+    step_scale: float = 1.0,
 ) -> tuple[list[str], list[Path]]:
     """Markdown lines of the task's Table II (with the published row under each configuration
     whose name starts with a key of `paper`), its rows' identities, its contrasts (`rules`
-    of the task, `named` pairs of the suites) and the figures drawn for it."""
+    of the task, `named` pairs of the suites) and the figures drawn for it; durations in the
+    paper's steps, `step_scale` to one of the task's."""
     configs = list(dict.fromkeys(r.configuration for r in runs))
     vf = distances(runs, layouts)
     final_vf = vf.sort_values("step").groupby(["configuration", "seed"]).last().reset_index()
@@ -142,8 +144,8 @@ def section(
             f"| {markdown(config)} | {per_seed.mean():.2f} [{lo:.2f}, {hi:.2f}] "
             f"| {iqm(per_seed):.2f} "
             f"| {_pm(episodes['accumulated_reward'])} "
-            f"| {_pm(episodes[episodes['success']]['length'])} "
-            f"| {_pm(episodes[episodes['failure']]['length'])} | {vf_text} "
+            f"| {_pm(episodes[episodes['success']]['length'] * step_scale)} "
+            f"| {_pm(episodes[episodes['failure']]['length'] * step_scale)} | {vf_text} "
             + (f"| {_ci_text(exit_rates(chosen))} " if exits else "")
             + f"| {len(chosen)} |"
         )
@@ -164,6 +166,12 @@ def section(
             " of the box from the goal, mean over seeds."
             if exits
             else "."
+        )
+        + (
+            f" Durations in the paper's steps (ML-Agents' 50 Hz steps): {step_scale:g} to one"
+            " decision of this task."
+            if step_scale != 1.0
+            else ""
         ),
         "",
     ]

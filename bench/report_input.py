@@ -200,7 +200,7 @@ def read_sweep(root: Path) -> tuple[dict[str, Any], str | None]:
         return {}, exc.reason
     if not isinstance(data, dict):
         return {}, "not a JSON object"
-    for key in ("suite", "tier", "source"):
+    for key in ("suite", "tier", "source", "purpose"):
         if key in data and not isinstance(data[key], str):
             return {}, f"{key} is not a string"
     order = data.get("configurations", [])

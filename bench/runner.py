@@ -393,6 +393,7 @@ def _write_sweep(out: Path, suite: Suite, tier: str, cells: list[Cell]) -> None:
         "cells": [{"path": c.path.as_posix(), "fingerprint": c.fingerprint} for c in cells],
         "contrasts": [list(pair) for pair in suite.contrasts],
         "calibration_seeds": list(suite.calibration_seeds),
+        "purpose": suite.purpose(tier),
     }
     write_text(out / SWEEP_FILE, json.dumps(info, indent=2))
 

@@ -118,6 +118,11 @@ class Suite:
         """Whether any task is learned (and so needs a tier budget)."""
         return any(registry.task(t).backend != "tabular" for t in self.cells_by_task)
 
+    def purpose(self, tier: str) -> str:
+        """What the tier is for, as the suite says (`purpose` in its table; printed at the top
+        of a report of it), or ""."""
+        return self.tiers.get(tier, {}).get("purpose", "")
+
     def cells(self, tier: str = "smoke") -> list[Cell]:
         if tier not in TIERS:
             raise SpecError(f"unknown tier {tier!r}; tiers: {', '.join(TIERS)}")
@@ -128,6 +133,7 @@ class Suite:
                 f"(tiers defined: {defined})"
             )
         budget = dict(self.tiers.get(tier, {}))
+        budget.pop("purpose", None)
         default = self.report_seeds if tier in _REPORTING_TIERS and self.report_seeds else None
         seeds = budget.pop("seeds", default or self.seeds)  # a tier may set its own seeds
         return [
@@ -261,6 +267,8 @@ def parse(data: dict[str, Any], source: str = "<suite>") -> Suite:
             raise fail(f"tiers.{tier} must be a table, got {budget!r}")
         if "seeds" in budget:
             _seeds(budget["seeds"], f"tiers.{tier}.seeds", fail)
+        if not isinstance(budget.get("purpose", ""), str):
+            raise fail(f"tiers.{tier}.purpose must be a string, got {budget['purpose']!r}")
     raw_configs = data.get("configuration")
     if not isinstance(raw_configs, list) or not raw_configs:
         raise fail("needs at least one [[configuration]] table")
@@ -347,17 +355,17 @@ def _check_budgets(
     ]
     if not learned:
         for tier, budget in tiers.items():
-            extra = sorted(set(budget) - {"seeds"})
+            extra = sorted(set(budget) - {"seeds", "purpose"})
             if extra:
                 raise fail(
                     f"tiers.{tier}: key {extra[0]!r} is unused: every task is solved exactly "
-                    "(a tier may set only 'seeds')"
+                    "(a tier may set only 'seeds' and 'purpose')"
                 )
         return
     from btbench.sb3.budget import check_budget
 
     for tier, raw in tiers.items():
-        budget = {k: v for k, v in raw.items() if k != "seeds"}
+        budget = {k: v for k, v in raw.items() if k not in ("seeds", "purpose")}
         try:
             check_budget(budget)  # the tier alone first: its tables must be tables to merge
         except BtbenchError as exc:

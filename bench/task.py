@@ -145,6 +145,9 @@ class EnvTask:
     # core's own reward.
     training_reward: Callable[[dict[str, np.ndarray]], np.ndarray] | None = None
     eval_slots: int = 500  # episodes the evaluator runs at once
+    # The paper's steps in one step of this task (durations are printed in the paper's steps
+    # beside its Table II): 5 where an agent decides every 5 of ML-Agents' 50 Hz steps.
+    paper_steps_per_step: float = 1.0
     # The comparisons that matter on this task, as rules over methods (btbench.contrasts).
     contrasts: tuple[str, ...] = DEFAULT_RULES
     env_kwargs: dict[str, Any] = field(default_factory=dict)  # gym.make(env_id, **env_kwargs)

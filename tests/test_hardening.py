@@ -119,6 +119,10 @@ BAD_SUITES = {
     "description a number": (HEAD + "description = 3\n" + LOCAL, "'description' must be"),
     "tier a number": (HEAD + "tiers = { smoke = 3 }\n" + LOCAL, "tiers.smoke must be a table"),
     "unknown tier": (HEAD + LOCAL + "[tiers.huge]\nseeds = [0]\n", "'tiers' must be a table"),
+    "tier purpose a number": (
+        PUSHBOX + LOCAL + _tier(purpose=3),
+        "tiers.smoke.purpose must be a string, got 3",
+    ),
     "budget on an exact suite": (HEAD + LOCAL + "[tiers.smoke]\nsteps = 5\n", "unused"),
     "method a number": (HEAD + "[[configuration]]\nmethod = 3\n", "'method' must be a str"),
     "configuration a string": (HEAD + "configuration = ['local']\n", "must be a table"),
@@ -444,3 +448,14 @@ def test_models_are_saved_only_when_asked(tmp_path):
     assert _sweep(tmp_path, text, "--workers", "1", "--save-models", out=tmp_path / "kept") == 0
     (kept,) = complete_runs(tmp_path / "kept")
     assert sorted(p.name for p in (kept / "models").iterdir()) == ["move-to.zip", "push.zip"]
+
+
+def test_a_tiers_purpose_is_kept_apart_from_its_budget(tmp_path):
+    from btbench.suite import load
+
+    plain = _suite_file(tmp_path, PUSHBOX + LOCAL + SMOKE)
+    told = tmp_path / "told.toml"
+    told.write_text(PUSHBOX + LOCAL + _tier(purpose='"regression detection only"'))
+    a, b = load(str(plain)), load(str(told))
+    assert b.purpose("smoke") == "regression detection only" and a.purpose("smoke") == ""
+    assert [c.fingerprint for c in a.cells("smoke")] == [c.fingerprint for c in b.cells("smoke")]

@@ -460,3 +460,15 @@ def test_a_report_out_that_is_a_file_is_a_one_line_error(sweep, tmp_path):
     a_file.write_text("")
     with pytest.raises(SpecError, match="cannot write there"):
         report.write(sweep, a_file)
+
+
+def test_a_tiers_purpose_is_printed_under_the_title(sweep):
+    info = json.loads((sweep / "sweep.json").read_text())
+    info["purpose"] = "regression *detection* only"
+    (sweep / "sweep.json").write_text(json.dumps(info))
+    head = report.write(sweep).markdown.read_text().split("## ", 1)[0]
+    assert f"Tier smoke: {escape.markdown('regression *detection* only')}" in head
+    info["purpose"] = ["not", "a", "string"]
+    (sweep / "sweep.json").write_text(json.dumps(info))
+    markdown = report.write(sweep).markdown.read_text()
+    assert "Tier smoke:" not in markdown and "purpose is not a string" in markdown

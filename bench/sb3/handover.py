@@ -70,14 +70,27 @@ def handover_returns(
     return entry[kept], ret[kept]
 
 
-def value_error(values: np.ndarray, returns: np.ndarray) -> dict[str, float]:
-    """How far fitted values are from Monte Carlo returns, in units of the returns' range:
-    the mean and the 90th percentile of |V - G| / (max G - min G), and the range itself."""
-    span = float(returns.max() - returns.min()) if len(returns) else 0.0
-    error = np.abs(values - returns) / max(span, 1e-8)
+def value_error(values: np.ndarray, returns: np.ndarray, bins: int = 10) -> dict[str, float]:
+    """How far fitted values are from Monte Carlo returns, in units of the returns' range.
+
+    A value is the expected return, and the return from a hand-over state is a rough function
+    of it (a push that starts a little off fails), so besides the per-state error (`mae`,
+    `p90`) this gives the error of the value as an expectation: `calibration`, the mean over
+    the deciles of the fitted value of |mean V - mean G| (weighted by their states), and
+    `bias`, |mean V - mean G|; `skill` is 1 - MSE(V, G) / Var(G), above 0 where the values
+    tell states apart better than the best constant."""
+    values, returns = np.asarray(values, dtype=np.float64), np.asarray(returns, dtype=np.float64)
+    span = max(float(returns.max() - returns.min()), 1e-8) if len(returns) else 1e-8
+    error = np.abs(values - returns) / span
+    order = np.argsort(values, kind="stable")
+    groups = np.array_split(order, min(bins, len(order)))
+    calibration = sum(len(g) * abs(values[g].mean() - returns[g].mean()) for g in groups)
     return {
-        "mean": float(error.mean()),
+        "mae": float(error.mean()),
         "p90": float(np.quantile(error, 0.9)),
+        "calibration": float(calibration / len(order) / span),
+        "bias": float(abs(values.mean() - returns.mean()) / span),
+        "skill": float(1.0 - np.mean((values - returns) ** 2) / max(returns.var(), 1e-12)),
         "range": span,
         "entries": len(returns),
     }

@@ -104,6 +104,7 @@ def pushbox(
     name: str = "pushbox",
     env_id: str = ENV_ID,
     description: str = "MuJoCo push-box (Section V): Move To -> Push, Table I rewards",
+    paper_steps_per_step: float = 1.0,
 ) -> EnvTask:
     return EnvTask(
         name=name,
@@ -118,6 +119,7 @@ def pushbox(
         paper_table={k: dict(zip(_COLUMNS, v, strict=True)) for k, v in PAPER_TABLE2.items()},
         given_controllers=_given(config),
         boundary_distance=lambda region, obs: box_distance(obs, config),
+        paper_steps_per_step=paper_steps_per_step,
     )
 
 
@@ -129,6 +131,7 @@ def pushbox_v1() -> EnvTask:
         name="pushbox-v1",
         env_id=V1_ENV_ID,
         description="MuJoCo push-box v1 (Section V, closer to the paper): Move To -> Push",
+        paper_steps_per_step=V1.paper_steps_per_step,
     )
 
 
