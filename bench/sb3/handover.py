@@ -15,6 +15,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from btbench.sb3.train import _rewards as region_rewards
 from btbench.task import EnvTask
 
 Act = Callable[[np.ndarray], np.ndarray]
@@ -30,7 +31,7 @@ def handover_returns(
     n = len(seeds)
     core = task.make_batch(n)
     obs = core.reset(np.arange(n), list(seeds))
-    name = task.region_order[region]
+    rewards = region_rewards(task, monolithic=False)
     current = task.region_of(obs)
     phase = np.zeros(n, dtype=np.int64)  # 0 before the hand-over, 1 following it, 2 done
     entry = np.zeros_like(obs)
@@ -46,10 +47,7 @@ def handover_returns(
         nxt = task.region_of(next_obs)
         on = phase == 1
         if on.any():
-            sub = {k: v[on] for k, v in info.items()}
-            reward = np.asarray(task.region_rewards[name](sub), dtype=np.float64)
-            reward = reward + task.success_reward * sub["is_success"]
-            reward = reward + task.failure_reward * sub["failure"]
+            reward = rewards(region, {k: v[on] for k, v in info.items()}, None)
             crossed = ~terminated[on] & (nxt[on] != region)
             backward = crossed & (nxt[on] >= 0) & (nxt[on] < region)
             reward = reward + np.where(backward, task.failure_reward, 0.0)

@@ -154,7 +154,7 @@ class SharedStream:
                         self._accumulate(r, idx, reward, ends, truncated[idx], next_values)
                 else:
                     store[r].add(obs[idx], raw, reward, next_obs[idx], ends, member)
-                if forward.any():  # after the step is added: it may end a followed episode
+                if self._follow and forward.any():  # after the step: it may end a followed one
                     self._enter(idx[forward], nr[forward], next_obs)
                 self._region_return[idx] += reward
                 self._region_length[idx] += 1
