@@ -29,8 +29,10 @@ def _list(args: argparse.Namespace) -> int:
         extra = f" [given controllers: {given}]" if given else ""
         print(f"  {name:<20} {task.description}{extra}")
     for name in registry.family_names():
-        variants = registry.family(name).variants
-        print(f"  {name + ':<variant>':<20} task family of {len(variants)}: {', '.join(variants)}")
+        factory = registry.family(name)
+        # A family of open-ended variants says how to write one; the others list theirs.
+        listed = f"task family of {len(factory.variants)}: {', '.join(factory.variants)}"
+        print(f"  {name + ':<variant>':<20} {getattr(factory, 'variant_help', listed)}")
     print("suites:")
     for name, path in sorted(suite.builtin_suites().items()):
         print(f"  {name:<20} {suite.load(str(path)).description}")

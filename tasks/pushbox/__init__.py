@@ -5,6 +5,8 @@ Importing this module registers `btbench/PushBox-v0` with gymnasium.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 
@@ -20,7 +22,7 @@ from btbench.tasks.pushbox.env import (
 )
 from btbench.tasks.pushbox.gates import GATES, GatesBatch, GatesConfig, exit_distance, in_pen
 from btbench.tasks.pushbox.manual import noisy_move_to, push_manual
-from btbench.tasks.pushbox.v1 import V1
+from btbench.tasks.pushbox.v1 import V1, V1_SETTINGS, PushBoxV1Config, v1_changes, v1_trial_config
 
 ENV_ID = "btbench/PushBox-v0"
 V1_ENV_ID = "btbench/PushBox-v1"
@@ -123,16 +125,35 @@ def pushbox(
     )
 
 
-def pushbox_v1() -> EnvTask:
+def pushbox_v1(config: PushBoxV1Config = V1, name: str = "pushbox-v1") -> EnvTask:
     """PushBox-v1 (btbench.tasks.pushbox.v1): the agent never starts near the box, the box
     rotates, a goal rectangle on a random edge, episodes about as long as the paper's."""
-    return pushbox(
-        V1,
-        name="pushbox-v1",
-        env_id=V1_ENV_ID,
-        description="MuJoCo push-box v1 (Section V, closer to the paper): Move To -> Push",
-        paper_steps_per_step=V1.paper_steps_per_step,
+    changed = "" if config == V1 else f" with {v1_changes(config)}"
+    return replace(
+        pushbox(
+            config,
+            name=name,
+            env_id=V1_ENV_ID,
+            description=f"MuJoCo push-box v1 (Section V, closer to the paper){changed}: "
+            "Move To -> Push",
+            paper_steps_per_step=config.paper_steps_per_step,
+        ),
+        env_kwargs={} if config == V1 else {"config": config},
     )
+
+
+def pushbox_v1_trial(variant: str) -> EnvTask:
+    """The `pushbox-v1-trial` family: PushBox-v1 with settings changed, e.g.
+    `pushbox-v1-trial:yaw_damping=0.5,goal_width=3`, so that a calibration trial runs from main
+    and its task name records what it changed (results/calibration/pushbox-v1.md)."""
+    return pushbox_v1(v1_trial_config(variant), name=f"pushbox-v1-trial:{variant}")
+
+
+pushbox_v1_trial.variants = V1_SETTINGS
+pushbox_v1_trial.variant_help = (
+    "PushBox-v1 with settings changed for a calibration trial, variant name=value[,name=value] "
+    f"over: {', '.join(V1_SETTINGS)}"
+)
 
 
 def _push_manual(config: PushBoxConfig) -> EnvGivenController:
@@ -186,4 +207,5 @@ __all__ = [
     "pushbox",
     "pushbox_gates",
     "pushbox_v1",
+    "pushbox_v1_trial",
 ]

@@ -21,7 +21,7 @@ only (results/calibration/pushbox-v1.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -71,6 +71,48 @@ class PushBoxV1Config(PushBoxConfig):
 
 
 V1 = PushBoxV1Config()
+V1_SETTINGS = tuple(f.name for f in fields(PushBoxV1Config))
+
+
+def v1_trial_config(variant: str) -> PushBoxV1Config:
+    """V1 with the settings of `variant` (`name=value` pairs joined by commas) changed; a
+    ValueError names an unknown setting, a bad value or a start inside the Push region."""
+    changes: dict[str, object] = {}
+    for pair in variant.split(","):
+        name, sep, text = pair.partition("=")
+        name = name.strip()
+        if not sep or name not in V1_SETTINGS:
+            known = ", ".join(V1_SETTINGS)
+            raise ValueError(f"{pair!r} is not name=value with a PushBox-v1 setting ({known})")
+        default = getattr(V1, name)
+        try:
+            if isinstance(default, bool):
+                if text.strip().lower() not in ("true", "false"):
+                    raise ValueError(text)
+                value: object = text.strip().lower() == "true"
+            else:
+                value = type(default)(text)
+        except ValueError:
+            raise ValueError(f"{name}={text!r}: not a {type(default).__name__}") from None
+        if isinstance(value, float) and not np.isfinite(value):
+            raise ValueError(f"{name}={text!r}: not finite")
+        changes[name] = value
+    config = replace(V1, **changes)
+    if config.start_gap < config.push_distance:
+        raise ValueError(
+            f"start_gap {config.start_gap} is below the Push region's radius "
+            f"{config.push_distance:g} (2.5 x box_side): agents would start inside it"
+        )
+    return config
+
+
+def v1_changes(config: PushBoxV1Config) -> str:
+    """The settings in which `config` differs from V1, as `name=value` pairs."""
+    return ",".join(
+        f"{name}={getattr(config, name)}"
+        for name in V1_SETTINGS
+        if getattr(config, name) != getattr(V1, name)
+    )
 
 
 class PushBoxV1Env(PushBoxEnv):
