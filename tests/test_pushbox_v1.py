@@ -144,3 +144,20 @@ def test_a_bad_trial_setting_is_one_line_naming_it():
     for variant, message in cases.items():
         with pytest.raises(PluginError, match=re.escape(message)):
             registry.task(f"pushbox-v1-trial:{variant}")
+
+
+def test_the_step_cost_is_the_papers_per_second_on_the_env_the_batch_and_the_regions():
+    # Table I's -0.001 for each of the paper's 50 Hz steps: five of them in a 10 Hz decision.
+    assert V1.paper_steps_per_step == 5 and V1.step_cost == pytest.approx(-0.005)
+    env = gym.make(V1_ENV_ID).unwrapped
+    env.reset(seed=3)
+    _, reward, *_ = env.step(np.zeros(2, dtype=np.float32))  # at rest: the box does not move
+    batch = PushBoxBatch(1, V1)
+    batch.reset(np.arange(1), [3])
+    _, batch_reward, *_ = batch.step(np.zeros((1, 2), dtype=np.float32))
+    assert reward == pytest.approx(-0.005) and batch_reward[0] == pytest.approx(-0.005)
+    task = registry.task("pushbox-v1")
+    info = {"progress": np.array([0.25])}
+    assert task.region_rewards["move to"](info)[0] == pytest.approx(-0.005)
+    assert task.region_rewards["push"](info)[0] == pytest.approx(0.245)
+    assert registry.task("pushbox").region_rewards["move to"](info)[0] == pytest.approx(-0.001)

@@ -5,6 +5,7 @@ Importing this module registers `btbench/PushBox-v0` with gymnasium.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 
 import gymnasium as gym
@@ -15,7 +16,6 @@ from btbench.task import EnvGivenController, EnvTask
 from btbench.tasks.pushbox.batch import PushBoxBatch
 from btbench.tasks.pushbox.env import (
     CONFIG,
-    STEP_COST,
     PushBoxConfig,
     PushBoxEnv,
     observe,
@@ -60,14 +60,17 @@ def gates_bt(config: GatesConfig = GATES) -> BT:
     )
 
 
-def _step_cost(info: dict[str, np.ndarray]) -> np.ndarray:
-    """Table I's per-step reward of Leave Pen and Move To."""
-    return np.full(len(info["progress"]), STEP_COST)
+def _rewards(config: PushBoxConfig, *regions: str) -> dict[str, Callable]:
+    """Table I's per-step rewards: the step cost for each of `regions`, plus Delta_dist in Push."""
+    cost = config.step_cost
 
+    def step_cost(info: dict[str, np.ndarray]) -> np.ndarray:
+        return np.full(len(info["progress"]), cost)
 
-def _push_reward(info: dict[str, np.ndarray]) -> np.ndarray:
-    """Table I's per-step reward of Push: the step cost plus Delta_dist."""
-    return STEP_COST + info["progress"]
+    def push(info: dict[str, np.ndarray]) -> np.ndarray:
+        return cost + info["progress"]
+
+    return {**{region: step_cost for region in regions}, "push": push}
 
 
 def box_distance(obs: np.ndarray, config: PushBoxConfig = CONFIG) -> np.ndarray:
@@ -115,7 +118,7 @@ def pushbox(
         make_batch=lambda n: PushBoxBatch(n, config),
         bt=push_bt(config),
         region_order=("move to", "push"),
-        region_rewards={"move to": _step_cost, "push": _push_reward},
+        region_rewards=_rewards(config, "move to"),
         probe_observations=lambda: probe_observations(config),
         probe_layouts=PROBE_LAYOUTS,
         paper_table={k: dict(zip(_COLUMNS, v, strict=True)) for k, v in PAPER_TABLE2.items()},
@@ -187,7 +190,7 @@ def pushbox_gates(config: GatesConfig = GATES) -> EnvTask:
         make_batch=lambda n: GatesBatch(n, config),
         bt=gates_bt(config),
         region_order=("leave pen", "move to", "push"),
-        region_rewards={"leave pen": _step_cost, "move to": _step_cost, "push": _push_reward},
+        region_rewards=_rewards(config, "leave pen", "move to"),
         probe_observations=lambda: probe_observations(config),
         probe_layouts=PROBE_LAYOUTS,
         given_controllers={"push-manual": _push_manual(config)},

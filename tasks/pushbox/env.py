@@ -53,6 +53,12 @@ class PushBoxConfig:
     def push_distance(self) -> float:
         return 2.5 * self.box_side
 
+    @property
+    def step_cost(self) -> float:
+        """Table I's reward every time step, per control step (v0 counts its steps as the
+        paper's)."""
+        return STEP_COST
+
     def xml(self) -> str:
         """The MJCF scene of this configuration."""
         return mjcf(self)
@@ -179,7 +185,7 @@ def outcome(
     outside = np.abs(qpos[:, POSITIONS]).max(axis=1) > config.half_size
     success = (distance == 0.0) & ~outside
     failure = outside
-    reward = STEP_COST + progress + SUCCESS_REWARD * success + FAILURE_REWARD * failure
+    reward = config.step_cost + progress + SUCCESS_REWARD * success + FAILURE_REWARD * failure
     return StepOutcome(reward, progress, success, failure), distance
 
 

@@ -25,7 +25,13 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from btbench.tasks.pushbox.env import PushBoxConfig, PushBoxEnv, distance_to_goal, goal_rectangles
+from btbench.tasks.pushbox.env import (
+    STEP_COST,
+    PushBoxConfig,
+    PushBoxEnv,
+    distance_to_goal,
+    goal_rectangles,
+)
 
 
 @dataclass(frozen=True)
@@ -47,6 +53,12 @@ class PushBoxV1Config(PushBoxConfig):
     def paper_steps_per_step(self) -> float:
         """The paper's steps (ML-Agents academy steps at Unity's 50 Hz) in one decision."""
         return self.frame_skip * self.timestep / 0.02
+
+    @property
+    def step_cost(self) -> float:
+        """Table I's -0.001 for every one of the paper's 50 Hz steps, so -0.005 per 10 Hz
+        decision: the same cost per second as the paper's (calibration decision 8)."""
+        return STEP_COST * self.paper_steps_per_step
 
     def layouts(self, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
         """A goal rectangle on a random edge at a random offset; the box anywhere clear of it;
