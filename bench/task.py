@@ -58,6 +58,11 @@ class TabularTask:
     grid: GridView | None = None
     backend: str = "tabular"
 
+    @property
+    def backward_value(self) -> float:
+        """The reward of a backward crossing."""
+        return self.failure_reward if self.backward_reward is None else self.backward_reward
+
     def __post_init__(self) -> None:
         order = check_region_order(self.bt, self.region_order)
         tick = self.bt.tick(self.features)
@@ -135,6 +140,9 @@ class EnvTask:
     success_reward: float = 1.0
     failure_reward: float = -1.0
     local_completion_reward: float = 1.0
+    # A backward crossing's reward (it ends the region's episode); None: failure_reward, the
+    # practical v_plus = -inf. The paper only ends the episode (its Table I gives no reward).
+    backward_reward: float | None = None
     given_controllers: dict[str, EnvGivenController] = field(default_factory=dict)
     # Published results to print beside ours: configuration-name prefix -> Table II cells.
     paper_table: dict[str, dict[str, str]] = field(default_factory=dict)
@@ -152,6 +160,11 @@ class EnvTask:
     contrasts: tuple[str, ...] = DEFAULT_RULES
     env_kwargs: dict[str, Any] = field(default_factory=dict)  # gym.make(env_id, **env_kwargs)
     backend: str = "sb3"
+
+    @property
+    def backward_value(self) -> float:
+        """The reward of a backward crossing."""
+        return self.failure_reward if self.backward_reward is None else self.backward_reward
 
     def __post_init__(self) -> None:
         order = check_region_order(self.bt, self.region_order)

@@ -131,6 +131,9 @@ def test_a_trial_task_changes_the_named_settings_on_the_batch_the_env_and_the_bt
     inside[:, 6:8] = 1.2 / (2 * config.half_size) * np.array([1.0, 0.0])
     assert near_box(inside[:1], config).all() and not near_box(inside[:1], V1).all()
     assert registry.task("pushbox-v1").env_kwargs == {}
+    lenient = registry.task("pushbox-v1-trial:backward_reward=0")
+    assert lenient.backward_value == 0.0 and lenient.failure_reward == -1.0
+    assert registry.task("pushbox-v1").backward_value == -1.0
 
 
 def test_a_bad_trial_setting_is_one_line_naming_it():
@@ -140,6 +143,7 @@ def test_a_bad_trial_setting_is_one_line_naming_it():
         "box_rotates=maybe": "not a bool",
         "half_size=nan": "not finite",
         "box_side=0.6": "agents would start inside it",
+        "backward_reward=never": "backward_reward='never': not a float",
     }
     for variant, message in cases.items():
         with pytest.raises(PluginError, match=re.escape(message)):

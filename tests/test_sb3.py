@@ -25,19 +25,19 @@ def constant(action):
     return EnvGivenController("move to", lambda obs: np.tile(np.float32(action), (len(obs), 1)))
 
 
-def stream_from(agent, velocity, boundary):
-    core_probe = TASK.make_batch(1)
+def stream_from(agent, velocity, boundary, task=TASK):
+    core_probe = task.make_batch(1)
     spaces = (core_probe.observation_space, core_probe.action_space)
     controllers = {
         r: SeedGroup(lambda s, a=action: GivenController(constant(a), *spaces, {}, s), [r])
         for r, action in enumerate([(-1.0, 0.0), (1.0, 0.0)])
     }
     stream = SharedStream(
-        TASK,
+        task,
         controllers,
-        TASK.region_of,
+        task.region_of,
         rewards=lambda r, info, reward: np.asarray(
-            TASK.region_rewards[TASK.region_order[r]](info), float
+            task.region_rewards[task.region_order[r]](info), float
         ).copy(),
         boundary_value=boundary,
         n_envs=1,
@@ -67,6 +67,14 @@ def test_backward_crossing_ends_the_region_episode_with_the_failure_reward():
     batches = stream.collect(1)
     assert TASK.region_of(stream.obs).tolist() == [0]
     assert batches[1].returns.tolist() == pytest.approx([-0.001 - 1.0])
+    # A task may give backward crossings a reward of their own (the paper only ends the episode).
+    lenient = dataclasses.replace(TASK, backward_reward=0.0)
+    stream, _ = stream_from(
+        (0.9, 0.3), (2.5, 0.0), boundary=lambda r, obs, members: np.zeros(len(obs)), task=lenient
+    )
+    batches = stream.collect(1)
+    assert TASK.region_of(stream.obs).tolist() == [0]
+    assert batches[1].returns.tolist() == pytest.approx([-0.001])
 
 
 def test_staying_in_a_region_bootstraps_from_its_own_value():

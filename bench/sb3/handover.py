@@ -50,7 +50,7 @@ def handover_returns(
             reward = rewards(region, {k: v[on] for k, v in info.items()}, None)
             crossed = ~terminated[on] & (nxt[on] != region)
             backward = crossed & (nxt[on] >= 0) & (nxt[on] < region)
-            reward = reward + np.where(backward, task.failure_reward, 0.0)
+            reward = reward + np.where(backward, task.backward_value, 0.0)
             reward = reward + np.where(crossed & ~backward, task.local_completion_reward, 0.0)
             ret[on] += discount[on] * reward
             discount[on] *= gamma

@@ -139,7 +139,7 @@ class SharedStream:
                 if forward.any():
                     ahead = idx[forward]
                     reward[forward] += self.boundary_value(r, next_obs[ahead], member[forward])
-                reward[backward] += self.task.failure_reward
+                reward[backward] += self.task.backward_value
                 ends = terminated[idx] | crossed
                 end = ends | truncated[idx] | (t == n_steps - 1)
                 if self.controllers[r].on_policy:

@@ -149,13 +149,33 @@ def pushbox_v1_trial(variant: str) -> EnvTask:
     """The `pushbox-v1-trial` family: PushBox-v1 with settings changed, e.g.
     `pushbox-v1-trial:yaw_damping=0.5,goal_width=3`, so that a calibration trial runs from main
     and its task name records what it changed (results/calibration/pushbox-v1.md)."""
-    return pushbox_v1(v1_trial_config(variant), name=f"pushbox-v1-trial:{variant}")
+    pairs = variant.split(",")
+    backward = [p for p in pairs if p.partition("=")[0].strip() == "backward_reward"]
+    rest = ",".join(p for p in pairs if p not in backward)
+    config = v1_trial_config(rest) if rest else V1
+    task = pushbox_v1(config, name=f"pushbox-v1-trial:{variant}")
+    if backward:  # a setting of the task, not of the scene
+        text = backward[-1].partition("=")[2]
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"backward_reward={text!r}: not a float") from None
+        if not np.isfinite(value):
+            raise ValueError(f"backward_reward={text!r}: not finite")
+        task = replace(
+            task,
+            backward_reward=value,
+            description=task.description.replace(
+                ": Move To", f", backward crossings {value:g}: Move To"
+            ),
+        )
+    return task
 
 
-pushbox_v1_trial.variants = V1_SETTINGS
+pushbox_v1_trial.variants = (*V1_SETTINGS, "backward_reward")
 pushbox_v1_trial.variant_help = (
     "PushBox-v1 with settings changed for a calibration trial, variant name=value[,name=value] "
-    f"over: {', '.join(V1_SETTINGS)}"
+    f"over: {', '.join(pushbox_v1_trial.variants)}"
 )
 
 
