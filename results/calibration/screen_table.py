@@ -23,7 +23,7 @@ def rows(sweep: Path, bin_steps: int, until: int) -> list[dict]:
         metrics = pd.read_parquet(run / "metrics.parquet").iloc[-1]
         row = {
             "task": task,
-            "config": config[:4],
+            "config": config[:24],
             "seed": seed.removeprefix("seed-"),
             "env_steps": int(metrics["env_steps"]),
             "success %": round(100 * metrics["success_rate"], 1),
