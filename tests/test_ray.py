@@ -81,7 +81,8 @@ def test_a_killed_driver_resumes_without_redoing_finished_runs(tmp_path, cluster
     argv = ["run", str(path), "--out", str(out), "--executor", "ray"]
     cmd = [sys.executable, "-m", "btbench.cli", *argv, "--address", cluster]
     driver = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 60
+    # Generous: the loop ends at the first finished run (a loaded machine took over 60 s).
+    deadline = time.monotonic() + 300
     while not complete_runs(out) and time.monotonic() < deadline:
         time.sleep(0.02)
     driver.kill()
