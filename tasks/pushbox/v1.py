@@ -14,7 +14,8 @@ What changes from v0, each for a reason the audit of v0 found:
   ML-Agents' 50 Hz steps for a success); the agent decides at 10 Hz (ML-Agents' default
   decision period of 5 steps), so a success is about 40-60 decisions;
 - the 8-dim observation (the box's orientation is not observed, as in the paper) and Table I's
-  rewards, failure when the agent or the box leaves the plane: as v0.
+  rewards, failure when the agent or the box leaves the plane: as v0, except that Table I's
+  -0.001 per time step is charged per paper step (5 per decision: `step_cost`).
 The numbers are starting points for the calibration on calibration seeds with pi_A and pi_E
 only (results/calibration/pushbox-v1.md).
 """
