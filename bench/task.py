@@ -58,11 +58,6 @@ class TabularTask:
     grid: GridView | None = None
     backend: str = "tabular"
 
-    @property
-    def backward_value(self) -> float:
-        """The reward of a backward crossing."""
-        return self.failure_reward if self.backward_reward is None else self.backward_reward
-
     def __post_init__(self) -> None:
         order = check_region_order(self.bt, self.region_order)
         tick = self.bt.tick(self.features)

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from btbench import registry
+from btbench.suite import slug
 from btbench.tasks.pushbox.env import goal_centres
 from btbench.tasks.pushbox.v1 import V1
 
@@ -27,7 +28,7 @@ def main() -> None:
     args = parser.parse_args()
     task = registry.task(args.task)
     config = task.env_kwargs.get("config", V1)
-    folder = args.sweep / args.task.replace(":", "_").replace("=", "_").replace(",", "_")
+    folder = args.sweep / slug(args.task)
     print(f"{'run':<44} {'':>10} behind  beside  goal side")
     for path in sorted(folder.glob("*/seed-*/episodes.parquet")):
         episodes = pd.read_parquet(path)

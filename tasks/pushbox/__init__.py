@@ -6,7 +6,6 @@ Importing this module registers `btbench/PushBox-v0` with gymnasium.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -22,7 +21,14 @@ from btbench.tasks.pushbox.env import (
 )
 from btbench.tasks.pushbox.gates import GATES, GatesBatch, GatesConfig, exit_distance, in_pen
 from btbench.tasks.pushbox.manual import noisy_move_to, push_manual
-from btbench.tasks.pushbox.v1 import V1, V1_SETTINGS, PushBoxV1Config, v1_changes, v1_trial_config
+from btbench.tasks.pushbox.v1 import (
+    V1,
+    V1_SETTINGS,
+    PushBoxV1Config,
+    setting_value,
+    v1_changes,
+    v1_trial_config,
+)
 
 ENV_ID = "btbench/PushBox-v0"
 V1_ENV_ID = "btbench/PushBox-v1"
@@ -109,7 +115,8 @@ def pushbox(
     name: str = "pushbox",
     env_id: str = ENV_ID,
     description: str = "MuJoCo push-box (Section V): Move To -> Push, Table I rewards",
-    paper_steps_per_step: float = 1.0,
+    env_kwargs: dict | None = None,
+    backward_reward: float | None = None,
 ) -> EnvTask:
     return EnvTask(
         name=name,
@@ -124,52 +131,44 @@ def pushbox(
         paper_table={k: dict(zip(_COLUMNS, v, strict=True)) for k, v in PAPER_TABLE2.items()},
         given_controllers=_given(config),
         boundary_distance=lambda region, obs: box_distance(obs, config),
-        paper_steps_per_step=paper_steps_per_step,
+        paper_steps_per_step=config.paper_steps_per_step,
+        env_kwargs=env_kwargs or {},
+        backward_reward=backward_reward,
     )
 
 
-def pushbox_v1(config: PushBoxV1Config = V1, name: str = "pushbox-v1") -> EnvTask:
+def pushbox_v1(
+    config: PushBoxV1Config = V1, name: str = "pushbox-v1", backward_reward: float | None = None
+) -> EnvTask:
     """PushBox-v1 (btbench.tasks.pushbox.v1): the agent never starts near the box, the box
     rotates, a goal rectangle on a random edge, episodes about as long as the paper's."""
     changed = "" if config == V1 else f" with {v1_changes(config)}"
-    return replace(
-        pushbox(
-            config,
-            name=name,
-            env_id=V1_ENV_ID,
-            description=f"MuJoCo push-box v1 (Section V, closer to the paper){changed}: "
-            "Move To -> Push",
-            paper_steps_per_step=config.paper_steps_per_step,
-        ),
-        env_kwargs={} if config == V1 else {"config": config},
+    if backward_reward is not None:
+        changed += f", backward crossings {backward_reward:g}"
+    return pushbox(
+        config,
+        name=name,
+        env_id=V1_ENV_ID,
+        description=f"MuJoCo push-box v1 (Section V, closer to the paper){changed}: "
+        "Move To -> Push",
+        env_kwargs=None if config == V1 else {"config": config},
+        backward_reward=backward_reward,
     )
 
 
 def pushbox_v1_trial(variant: str) -> EnvTask:
     """The `pushbox-v1-trial` family: PushBox-v1 with settings changed, e.g.
     `pushbox-v1-trial:yaw_damping=0.5,goal_width=3`, so that a calibration trial runs from main
-    and its task name records what it changed (results/calibration/pushbox-v1.md)."""
+    and its task name records what it changed (results/calibration/pushbox-v1.md).
+    `backward_reward=R` is a setting of the task, not of the scene (EnvTask.backward_reward)."""
     pairs = variant.split(",")
     backward = [p for p in pairs if p.partition("=")[0].strip() == "backward_reward"]
     rest = ",".join(p for p in pairs if p not in backward)
+    reward = None
+    if backward:
+        reward = float(setting_value("backward_reward", backward[-1].partition("=")[2], 0.0))
     config = v1_trial_config(rest) if rest else V1
-    task = pushbox_v1(config, name=f"pushbox-v1-trial:{variant}")
-    if backward:  # a setting of the task, not of the scene
-        text = backward[-1].partition("=")[2]
-        try:
-            value = float(text)
-        except ValueError:
-            raise ValueError(f"backward_reward={text!r}: not a float") from None
-        if not np.isfinite(value):
-            raise ValueError(f"backward_reward={text!r}: not finite")
-        task = replace(
-            task,
-            backward_reward=value,
-            description=task.description.replace(
-                ": Move To", f", backward crossings {value:g}: Move To"
-            ),
-        )
-    return task
+    return pushbox_v1(config, name=f"pushbox-v1-trial:{variant}", backward_reward=reward)
 
 
 pushbox_v1_trial.variants = (*V1_SETTINGS, "backward_reward")

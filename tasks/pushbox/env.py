@@ -54,10 +54,14 @@ class PushBoxConfig:
         return 2.5 * self.box_side
 
     @property
+    def paper_steps_per_step(self) -> float:
+        """The paper's steps in one control step (v0 counts its steps as the paper's)."""
+        return 1.0
+
+    @property
     def step_cost(self) -> float:
-        """Table I's reward every time step, per control step (v0 counts its steps as the
-        paper's)."""
-        return STEP_COST
+        """Table I's -0.001 for every one of the paper's time steps, per control step."""
+        return STEP_COST * self.paper_steps_per_step
 
     def xml(self) -> str:
         """The MJCF scene of this configuration."""

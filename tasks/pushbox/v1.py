@@ -27,7 +27,6 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from btbench.tasks.pushbox.env import (
-    STEP_COST,
     PushBoxConfig,
     PushBoxEnv,
     distance_to_goal,
@@ -52,14 +51,9 @@ class PushBoxV1Config(PushBoxConfig):
 
     @property
     def paper_steps_per_step(self) -> float:
-        """The paper's steps (ML-Agents academy steps at Unity's 50 Hz) in one decision."""
+        """The paper's steps (ML-Agents academy steps at Unity's 50 Hz) in one decision: 5, so
+        the step cost is -0.005 per decision, the paper's per second (calibration decision 8)."""
         return self.frame_skip * self.timestep / 0.02
-
-    @property
-    def step_cost(self) -> float:
-        """Table I's -0.001 for every one of the paper's 50 Hz steps, so -0.005 per 10 Hz
-        decision: the same cost per second as the paper's (calibration decision 8)."""
-        return STEP_COST * self.paper_steps_per_step
 
     def layouts(self, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
         """A goal rectangle on a random edge at a random offset; the box anywhere clear of it;
@@ -97,19 +91,7 @@ def v1_trial_config(variant: str) -> PushBoxV1Config:
         if not sep or name not in V1_SETTINGS:
             known = ", ".join(V1_SETTINGS)
             raise ValueError(f"{pair!r} is not name=value with a PushBox-v1 setting ({known})")
-        default = getattr(V1, name)
-        try:
-            if isinstance(default, bool):
-                if text.strip().lower() not in ("true", "false"):
-                    raise ValueError(text)
-                value: object = text.strip().lower() == "true"
-            else:
-                value = type(default)(text)
-        except ValueError:
-            raise ValueError(f"{name}={text!r}: not a {type(default).__name__}") from None
-        if isinstance(value, float) and not np.isfinite(value):
-            raise ValueError(f"{name}={text!r}: not finite")
-        changes[name] = value
+        changes[name] = setting_value(name, text, getattr(V1, name))
     config = replace(V1, **changes)
     if config.start_gap < config.push_distance:
         raise ValueError(
@@ -117,6 +99,23 @@ def v1_trial_config(variant: str) -> PushBoxV1Config:
             f"{config.push_distance:g} (2.5 x box_side): agents would start inside it"
         )
     return config
+
+
+def setting_value(name: str, text: str, default: object) -> object:
+    """`text` as a value of the type of `default` (bool: true / false; a float must be
+    finite); a ValueError names the setting."""
+    try:
+        if isinstance(default, bool):
+            if text.strip().lower() not in ("true", "false"):
+                raise ValueError(text)
+            value: object = text.strip().lower() == "true"
+        else:
+            value = type(default)(text)
+    except ValueError:
+        raise ValueError(f"{name}={text!r}: not a {type(default).__name__}") from None
+    if isinstance(value, float) and not np.isfinite(value):
+        raise ValueError(f"{name}={text!r}: not finite")
+    return value
 
 
 def v1_changes(config: PushBoxV1Config) -> str:
