@@ -52,7 +52,7 @@ class StackedMLP:
 
         The first layer multiplies [x, 1] by its weight with the bias as one more row (the
         layout stores a layer's bias right after its weight): one `bmm`, where a narrow input
-        and a separate bias cost about twice as much."""
+        and a separate bias cost about twice as much. A narrow layer goes through `_narrow`."""
         params = (self.flat if flat is None else flat).view(-1, self.size)
         # One split, not a slice per tensor: its backward is one concatenation of the gradients.
         pieces = params.split(self._pieces, dim=1)
@@ -62,7 +62,8 @@ class StackedMLP:
         for i, layer in enumerate(self.layers[1:], start=1):
             x = x.relu_()  # in place: the matrix products' backward does not read their output
             w = pieces[2 * i - 1].view(-1, layer.fan_in, layer.fan_out)
-            x = th.baddbmm(pieces[2 * i].unsqueeze(1), x, w)
+            bias = pieces[2 * i].unsqueeze(1)
+            x = _narrow(x, w, bias) if layer.fan_out < _NARROW else th.baddbmm(bias, x, w)
         return x
 
     def load(self, seed: int, copy: int, linears: list[nn.Linear]) -> None:
@@ -89,6 +90,24 @@ class StackedMLP:
         expected = [(layer.fan_in, layer.fan_out) for layer in self.layers]
         if shapes != expected:
             raise ValueError(f"layers {shapes} do not match the stacked MLP's {expected}")
+
+
+_NARROW = 16  # a layer with fewer outputs than this goes through `_narrow`
+
+
+def _narrow(x: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
+    """bias + x @ weight for a narrow weight (N, C, O), O < _NARROW, the fast way round on a
+    CPU. MKL's batched product, and autograd's products in its backward pass, are several times
+    slower for a narrow O than for the same product transposed: O = 1 (a critic's last layer)
+    is a multiply and a row sum (its backward a broadcast multiply and a column sum, where
+    `bmm` takes 8-10x longer on the outer product), a wider O the transposed product
+    (weight^T x^T)^T (3-4x faster, and so are its backward's products)."""
+    if weight.shape[2] == 1:
+        return (x * weight.transpose(1, 2)).sum(dim=2, keepdim=True) + bias
+    if x.requires_grad:  # the transposed product's input gradient is transposed, which the
+        x.register_hook(th.Tensor.contiguous)  # ReLU's backward reads 10-30x slower
+    product = th.baddbmm(bias.transpose(1, 2), weight.transpose(1, 2), x.transpose(1, 2))
+    return product.transpose(1, 2)
 
 
 def with_ones(x: th.Tensor) -> th.Tensor:
