@@ -37,7 +37,8 @@ def test_stacked_mlp_values_and_gradients_equal_plain_products(out):
     (y * weights).sum().backward()
     plain = y.detach(), x.grad, mlp.flat.grad
 
-    for name, a, b in zip(("output", "input gradient", "parameter gradient"), fast, plain):
+    names = ("output", "input gradient", "parameter gradient")
+    for name, a, b in zip(names, fast, plain, strict=True):
         assert a.shape == b.shape, name
         assert th.allclose(a, b, rtol=1e-4, atol=1e-4), f"{name}: {(a - b).abs().max():.2e}"
     assert fast[2].abs().sum() > 0  # the gradient reached the parameters
