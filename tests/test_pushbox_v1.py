@@ -115,21 +115,22 @@ def test_a_stage_in_which_no_region_episode_ends_still_gives_numeric_curves():
 
 
 def test_a_trial_task_changes_the_named_settings_on_the_batch_the_env_and_the_bt():
-    task = registry.task("pushbox-v1-trial:box_side=0.6,start_gap=1.6,yaw_damping=0.5")
-    assert "box_side=0.6" in task.description and task.name.startswith("pushbox-v1-trial:")
+    task = registry.task("pushbox-v1-trial:box_side=0.4,start_gap=1.1,yaw_damping=0.5")
+    assert "box_side=0.4" in task.description and task.name.startswith("pushbox-v1-trial:")
     config = task.env_kwargs["config"]
-    assert (config.box_side, config.start_gap, config.yaw_damping) == (0.6, 1.6, 0.5)
+    assert (config.box_side, config.start_gap, config.yaw_damping) == (0.4, 1.1, 0.5)
     assert config.goal_width == V1.goal_width  # the rest as V1
     env = gym.make(task.env_id, **task.env_kwargs).unwrapped
     assert env.config == config
     batch = task.make_batch(2_000)
     obs = batch.reset(np.arange(2_000), list(range(2_000)))
     gap = np.linalg.norm(batch.qpos[:, 0:2] - batch.qpos[:, 2:4], axis=1)
-    assert gap.min() >= 1.6 and not near_box(obs, config).any()
-    # The Push region is 2.5 box sides (1.5 m here): 1.2 m from the box is inside it.
-    inside = obs.copy()
-    inside[:, 6:8] = 1.2 / (2 * config.half_size) * np.array([1.0, 0.0])
-    assert near_box(inside[:1], config).all() and not near_box(inside[:1], V1).all()
+    assert gap.min() >= 1.1 and not near_box(obs, config).any()
+    # The Push region is 2.5 box sides (1 m here, V1's 1.5 m): 1.2 m from the box is outside
+    # it here and inside V1's.
+    beside = obs.copy()
+    beside[:, 6:8] = 1.2 / (2 * config.half_size) * np.array([1.0, 0.0])
+    assert not near_box(beside[:1], config).any() and near_box(beside[:1], V1).all()
     assert registry.task("pushbox-v1").env_kwargs == {}
     lenient = registry.task("pushbox-v1-trial:backward_reward=0")
     assert lenient.backward_value == 0.0 and lenient.failure_reward == -1.0
@@ -142,7 +143,7 @@ def test_a_bad_trial_setting_is_one_line_naming_it():
         "yaw_damping=fast": "yaw_damping='fast': not a float",
         "box_rotates=maybe": "not a bool",
         "half_size=nan": "not finite",
-        "box_side=0.6": "agents would start inside it",
+        "box_side=0.8": "agents would start inside it",
         "backward_reward=never": "backward_reward='never': not a float",
     }
     for variant, message in cases.items():

@@ -9,15 +9,20 @@ What changes from v0, each for a reason the audit of v0 found:
   friction like its slides), so a push off its centre turns it;
 - the goal is a rectangle (1.5 m along the edge, 0.6 m deep) at a random place on a randomly
   chosen edge, not the whole edge;
-- a 5 m plane and the agent's top speed 2.5 m/s, so that the local Move To arrives at full
-  speed and an approach and a push take about as long as the paper's episodes (about 200 of
-  ML-Agents' 50 Hz steps for a success); the agent decides at 10 Hz (ML-Agents' default
-  decision period of 5 steps), so a success is about 40-60 decisions;
+- a 4 m plane, a 0.6 m box (the Push region, 2.5 box sides, is 1.5 m) and the agent's top
+  speed 2.5 m/s, so that an approach and a push take about as long as the paper's episodes
+  (about 200 of ML-Agents' 50 Hz steps for a success: the scripted pair takes 228 +- 74) and
+  the learners learn within the paper tier's budget; the agent decides at 10 Hz (ML-Agents'
+  default decision period of 5 steps), so a success is about 40-60 decisions. The straight
+  Move To arrives at 1.74 m/s (median, 70% of top speed): on the 5 m plane, where it arrives
+  at 2.15 m/s, neither learner learned by 3M env steps, and an agent that reaches top speed
+  sooner (10 N, 4 N s/m) made Push (RL) fail (results/calibration/pushbox-v1.md, sections
+  9-16);
 - the 8-dim observation (the box's orientation is not observed, as in the paper) and Table I's
   rewards, failure when the agent or the box leaves the plane: as v0, except that Table I's
   -0.001 per time step is charged per paper step (5 per decision: `step_cost`).
-The numbers are starting points for the calibration on calibration seeds with pi_A and pi_E
-only (results/calibration/pushbox-v1.md).
+The numbers come from the calibration on calibration seeds with pi_A and pi_E only
+(results/calibration/pushbox-v1.md; the scene was adopted at its section 16).
 """
 
 from __future__ import annotations
@@ -36,7 +41,8 @@ from btbench.tasks.pushbox.env import (
 
 @dataclass(frozen=True)
 class PushBoxV1Config(PushBoxConfig):
-    half_size: float = 2.5  # a 5 m plane
+    half_size: float = 2.0  # a 4 m plane
+    box_side: float = 0.6  # the Push region is 1.5 m: room for Push (RL) to go round the box
     agent_damping: float = 2.0  # top speed force_scale / damping = 2.5 m/s
     box_rotates: bool = True
     yaw_damping: float = 0.05  # N m s/rad
@@ -46,7 +52,7 @@ class PushBoxV1Config(PushBoxConfig):
     time_limit: int = 150  # decisions (15 s, 750 of the paper's 50 Hz steps)
     goal_width: float = 1.5  # m along its edge
     box_margin: float = 1.0  # m from every edge
-    start_gap: float = 1.1  # m between agent and box centres: outside the Push region (1 m)
+    start_gap: float = 1.6  # m between agent and box centres: outside the Push region (1.5 m)
     max_speed: float = 3.0
 
     @property
