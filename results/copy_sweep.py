@@ -1,0 +1,53 @@
+"""Copy a sweep's report and its finished runs' small tables into the repository (the rule of
+results/README.md: manifests, metrics, evaluation episodes and per-checkpoint curves; never
+models, raw probe values or per-episode training logs). Unfinished runs (`.partial`) are
+skipped; running it again after more runs finish adds them.
+
+    btbench report SWEEP && python results/copy_sweep.py SWEEP DEST
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from pathlib import Path
+
+from btbench.storage import complete_runs
+
+REPORT = ("report.csv", "report.md", "sweep.json")
+TABLES = ("manifest.json", "metrics.parquet", "episodes.parquet", "curves.parquet")
+
+
+def copy_sweep(sweep: Path, dest: Path) -> list[Path]:
+    """The finished runs copied (as paths relative to the sweep)."""
+    if not (sweep / "sweep.json").is_file():
+        raise SystemExit(f"{sweep}: not a sweep folder (no sweep.json)")
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in REPORT:
+        if (sweep / name).is_file():
+            shutil.copy2(sweep / name, dest / name)
+    if (sweep / "figures").is_dir():
+        shutil.copytree(sweep / "figures", dest / "figures", dirs_exist_ok=True)
+    copied = []
+    for run in complete_runs(sweep):
+        relative = run.relative_to(sweep)
+        (dest / relative).mkdir(parents=True, exist_ok=True)
+        for name in TABLES:
+            if (run / name).is_file():
+                shutil.copy2(run / name, dest / relative / name)
+        copied.append(relative)
+    return copied
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("sweep", type=Path)
+    parser.add_argument("dest", type=Path)
+    args = parser.parse_args()
+    copied = copy_sweep(args.sweep.resolve(), args.dest.resolve())
+    size = sum(f.stat().st_size for f in args.dest.rglob("*") if f.is_file())
+    print(f"{len(copied)} finished runs copied to {args.dest} ({size / 2**20:.1f} MiB in all)")
+
+
+if __name__ == "__main__":
+    main()
