@@ -13,6 +13,13 @@ own reward: Q_next(s, a) = E[r + v_plus(s')] over the current region's restricti
 v_plus(s') = gamma * V_next(s') on forward crossings, where V_next is the own-reward value of the
 region that contains s' (its critic, never the task optimum). So the next critic carries what
 the next agent wants, but nothing of what the agents after it want (the paper's point (d)).
+
+The SAC backend (btbench.sb3.cooperative) defines Q_next differently: it is the next region's
+own critic as that region trains it, on the next region's replay only, and the actor reads it
+at every state of the current region (within `blend_within` of the exit when that is set),
+states the next critic was never fitted on. There Q_next is whatever the network extrapolates,
+not the backup above, so the two backends implement different CCPs (issue 23 asks for one
+definition, trained where the actor reads it; not built yet).
 """
 
 from __future__ import annotations

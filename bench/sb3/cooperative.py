@@ -4,8 +4,11 @@ SAC's actor loss reads min_i Q_i(s, a_pi) with actions that carry gradients from
 cooperative-critic replaces it by eta * min_i Q_own_i + (1 - eta) * min_j Q_next_j, Q_next
 from the next region's critic held fixed: it is evaluated with detached parameters, so the
 actor's gradient flows through the actions into Q_next but never into the next critic's
-parameters, while the next region keeps training that critic on its own. The critic's own loss
-(on replay actions) is unchanged. With eta = 1 the actor loss is exactly SAC's own.
+parameters, while the next region keeps training that critic on its own replay only: the
+states of the current region, where the actor reads Q_next, are never among its training
+data (unlike the tabular backend's Q_next, see btbench.methods.cooperative_critic). The
+critic's own loss (on replay actions) is unchanged. With eta = 1 the actor loss is exactly
+SAC's own.
 
 Because eta >= 0, min_i(eta * Q_i + c) = eta * min_i Q_i + c, so blending each of SAC's twin
 critics with the same Q_next term is the same objective.
