@@ -12,7 +12,8 @@ What changes from v0, each for a reason the audit of v0 found:
 - a 4 m plane, a 0.6 m box (the Push region, 2.5 box sides, is 1.5 m) and the agent's top
   speed 2.5 m/s, so that an approach and a push take about as long as the paper's episodes
   (about 200 of ML-Agents' 50 Hz steps for a success: the scripted pair takes 228 +- 74) and
-  the learners learn within the paper tier's budget; the agent decides at 10 Hz (ML-Agents'
+  Push (RL) learns on two calibration seeds of three by 3M env steps (the only scene tried
+  where it learned on more than one); the agent decides at 10 Hz (ML-Agents'
   default decision period of 5 steps), so a success is about 40-60 decisions. The straight
   Move To arrives at 1.74 m/s (median, 70% of top speed): on the 5 m plane, where it arrives
   at 2.15 m/s, neither learner learned by 3M env steps, and an agent that reaches top speed
