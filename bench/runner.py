@@ -15,7 +15,9 @@ Guarantees:
   process dies), so that several `btbench run` on one folder share the work and never run a
   cell twice;
 - SIGINT or SIGTERM stops the sweep within seconds: the runs in flight stay `.partial` (redone
-  by the next run), the finished ones are kept.
+  by the next run), the finished ones are kept; an sb3 group snapshots its training every few
+  minutes, so a rerun at the same commit resumes it from there (btbench.sb3.snapshot), even
+  after a SIGKILL.
 The `local` executor (`local_executor.py`) runs `workers` groups at once in worker processes;
 the `ray` executor (`ray_executor.py`) runs each group as a Ray task, with the same guarantees.
 """
@@ -40,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 from tqdm import tqdm
 
 from btbench import registry
@@ -105,12 +108,24 @@ def _sb3_group(
     task: Any, method: Any, cells: list[Cell], folders: list[Path], save_models: bool
 ) -> list[dict[str, Any] | Exception]:
     from btbench.sb3.run import run_group
+    from btbench.sb3.snapshot import Snapshots
 
     _one_thread()
     config, seeds = cells[0].configuration, [c.seed for c in cells]
     algorithm = config.algorithm or "ppo"
     budget = cells[0].budget
-    return run_group(task, method, config.given, budget, seeds, folders, algorithm, save_models)
+    # The group's training snapshot, beside its seeds' folders: only this group, at this
+    # commit, resumes from it (btbench.sb3.snapshot).
+    group = fingerprint(cells[0].to_dict(), btbench_version(), seed=False)
+    name = "seeds-" + "-".join(map(str, seeds))
+    snapshots = Snapshots(
+        Path(folders[0]).parent / ".snapshots" / f"{name}.pkl", f"{group} {name} {git_sha()}"
+    )
+    outcomes = run_group(
+        task, method, config.given, budget, seeds, folders, algorithm, save_models, snapshots
+    )
+    snapshots.remove()
+    return outcomes
 
 
 # Imported by the sweep's process before it forks the runs (so each run does not import them
@@ -166,10 +181,11 @@ class _Run:
     def end(self, outcome: dict[str, Any] | Exception) -> CellResult:
         if not isinstance(outcome, Exception):
             try:
-                outcome = dict(outcome)
-                fields = {"env_steps": outcome.pop("env_steps")} if "env_steps" in outcome else {}
+                # Tables become files; anything else (env steps, resumptions) the manifest's.
+                fields = {k: v for k, v in outcome.items() if not isinstance(v, pd.DataFrame)}
                 for name, frame in outcome.items():
-                    self.writer.table(name, frame)
+                    if name not in fields:
+                        self.writer.table(name, frame)
                 self.writer.finish(timings=self._timings(), **fields)
                 return CellResult(self.cell, COMPLETE, time.perf_counter() - self.t0)
             except Exception as exc:

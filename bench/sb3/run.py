@@ -10,6 +10,7 @@ import pandas as pd
 
 from btbench.method import Method
 from btbench.sb3.evaluate import ComposedPolicy, evaluate
+from btbench.sb3.snapshot import Snapshots
 from btbench.sb3.train import Budget, train_group
 from btbench.task import EnvTask
 
@@ -52,13 +53,15 @@ def run_group(
     folders: list[Path],
     algorithm: str = "ppo",
     save_models: bool = False,
+    snapshots: Snapshots | None = None,
 ) -> list[dict[str, pd.DataFrame] | Exception]:
     """Train the seeds of one configuration together (btbench.sb3.train: train_group), then
     evaluate and tabulate each; one entry per seed, in order: its tables, or the exception that
     ended that seed (the others go on). A seed's models are written to its `folder/models/`
-    only when asked (nothing in btbench reads them back)."""
+    only when asked (nothing in btbench reads them back). `snapshots`: see train_group."""
     budget = Budget.from_dict(budget_raw)
-    trained = train_group(task, method, given, budget, list(seeds), algorithm=algorithm)
+    seeds = list(seeds)
+    trained = train_group(task, method, given, budget, seeds, True, algorithm, snapshots)
     out: list[dict[str, pd.DataFrame] | Exception] = []
     for member, folder in zip(trained, folders, strict=True):
         if isinstance(member, Exception):
@@ -96,4 +99,5 @@ def _tables(task, method, budget, trained, folder, save_models, batch) -> dict[s
         "probes": probes,
         "metrics": pd.DataFrame([metrics]),
         "env_steps": trained.env_steps,  # into the manifest (btbench.runner), not a table
+        "resumed_at_steps": trained.resumed,  # likewise
     }

@@ -133,10 +133,21 @@ class StackedAdam:
         self.exp_avg_sq = [th.zeros_like(p) for p in params]
         # One step tensor per seed (the kernel reads it in double precision).
         self._steps = [th.zeros(()) for _ in range(len(params[0]))]
+        self._view_rows()
+
+    def _view_rows(self) -> None:
         self._rows = [
             (p.detach().unbind(0), m.unbind(0), v.unbind(0))
-            for p, m, v in zip(params, self.exp_avg, self.exp_avg_sq, strict=True)
+            for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq, strict=True)
         ]
+
+    # Pickled (a training snapshot), a view is a copy of its own: the rows are made again.
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_rows"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._view_rows()
 
     @property
     def steps(self) -> th.Tensor:

@@ -15,7 +15,7 @@ comparison never credits one method with more experience than another (`stage_st
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -29,6 +29,7 @@ from btbench.sb3.budget import Budget
 from btbench.sb3.evaluate import by_region
 from btbench.sb3.learners import GivenController, PPOController, SeedGroup
 from btbench.sb3.sac import SACController
+from btbench.sb3.snapshot import Snapshots
 from btbench.sb3.stream import SharedStream
 from btbench.suite import ALGORITHMS
 from btbench.task import EnvTask
@@ -82,6 +83,27 @@ class Trained:
     probes: pd.DataFrame  # value estimates on the probe states at each checkpoint
     seconds: float  # the group's training time (shared by its members)
     env_steps: dict[str, int] = field(default_factory=dict)  # per region trained in, and total
+    resumed: list[int] = field(default_factory=list)  # env steps at which it resumed a snapshot
+
+
+@dataclass
+class _Progress:
+    """The training loop's state between chunks: what a snapshot saves (btbench.sb3.snapshot).
+    `controllers` and `stream` are the current stage's (None between stages)."""
+
+    region_steps: np.ndarray  # (members, regions) env steps taken in each region
+    next_probe: int
+    stage: int = 0
+    done_steps: int = 0
+    controllers: dict[int, Any] | None = None
+    stream: SharedStream | None = None
+    final: dict[int, Any] = field(default_factory=dict)  # region -> its trained controllers
+    curves: list[pd.DataFrame] = field(default_factory=list)
+    episodes: list[pd.DataFrame] = field(default_factory=list)
+    probes: list[tuple[int, int, np.ndarray]] = field(default_factory=list)
+    diverged: dict[int, TrainingDiverged] = field(default_factory=dict)
+    seconds: float = 0.0  # training time before this process resumed
+    resumed: list[int] = field(default_factory=list)
 
 
 def train(
@@ -108,9 +130,12 @@ def train_group(
     seeds: list[int],
     progress: bool = True,
     algorithm: str = "ppo",
+    snapshots: Snapshots | None = None,
 ) -> list[Trained | TrainingDiverged]:
     """Train the seeds of one configuration together (one stream, stacked learners); per seed,
-    in order, what it learned or the TrainingDiverged that ended it (the others go on)."""
+    in order, what it learned or the TrainingDiverged that ended it (the others go on). With
+    `snapshots`, training resumes from the group's last snapshot and saves new ones as it goes
+    (btbench.sb3.snapshot)."""
     if algorithm not in ALGORITHMS:
         raise SpecError(f"unknown algorithm {algorithm!r}; one of {list(ALGORITHMS)}")
     eta = method.cooperative_weight()
@@ -140,49 +165,60 @@ def train_group(
         return SeedGroup(lambda s: PPOController(*spaces, ppo, s), members)
 
     regions = _single_region if method.monolithic else task.region_of
-    final: dict[int, Any] = {}
     probes_obs = task.probe_observations()
     total = sum(s.steps for s in stages)
     every = max(total // max(budget.checkpoints, 1), 1)
-    curves, episodes, probes = [], [], []
-    diverged: dict[int, TrainingDiverged] = {}
-    done_steps = 0
-    region_steps = np.zeros((len(seeds), task.n_regions), dtype=np.int64)
-    next_probe = every
+    chunk = budget.n_steps * budget.n_envs
+    refs = {"task": task, "method": method}
+    p = (snapshots.load(refs) if snapshots else None) or _Progress(
+        region_steps=np.zeros((len(seeds), task.n_regions), dtype=np.int64), next_probe=every
+    )
+    if p.done_steps:
+        p.resumed.append(p.done_steps)
     t0 = time.perf_counter()
     where = f" (seeds {', '.join(map(str, seeds))})" if len(seeds) > 1 else ""
     bar = tqdm(
         total=total,
+        initial=p.done_steps,
         desc=f"{task.name} {method.name}{where}",
         unit="step",
         disable=not progress,
         leave=False,
     )
+
+    def snapshot() -> None:
+        # Between stages every core can resume; within one only a core that says so.
+        if p.stream is None or getattr(p.stream.core, "resumable", False):
+            snapshots.save(replace(p, seconds=p.seconds + time.perf_counter() - t0), refs)
+
     for stage_index, stage in enumerate(stages):
-        controllers = {
-            r: final[r] if role == FROZEN else new(r, stage_index)
-            for r, role in stage.roles.items()
-        }
-        for controller in controllers.values():
-            controller.alive[list(diverged)] = False
+        if stage_index < p.stage:
+            continue
+        if p.stream is None:  # the stage starts (not resumed from a snapshot)
+            p.controllers = {
+                r: p.final[r] if role == FROZEN else new(r, stage_index)
+                for r, role in stage.roles.items()
+            }
+            for controller in p.controllers.values():
+                controller.alive[list(p.diverged)] = False
+            if eta is not None:
+                _cooperate(task, method, p.controllers, eta)
+            p.stream = SharedStream(
+                task,
+                p.controllers,
+                regions,
+                rewards=_rewards(task, method.monolithic),
+                boundary_value=_boundary(task, method, stage.roles, p.controllers, regions),
+                n_envs=budget.n_envs,
+                seeds=[seed * 7919 + stage_index for seed in seeds],
+            )
+        controllers, stream, diverged = p.controllers, p.stream, p.diverged
         learning = {r for r, role in stage.roles.items() if role != FROZEN}
         evaluating = _refined(method, stage.roles, controllers)
-        if eta is not None:
-            _cooperate(task, method, controllers, eta)
-        stream = SharedStream(
-            task,
-            controllers,
-            regions,
-            rewards=_rewards(task, method.monolithic),
-            boundary_value=_boundary(task, method, stage.roles, controllers, regions),
-            n_envs=budget.n_envs,
-            seeds=[seed * 7919 + stage_index for seed in seeds],
-        )
-        chunk = budget.n_steps * budget.n_envs
         while stream.steps < stage.steps and len(diverged) < len(seeds):
             batches = stream.collect(budget.n_steps)
             for r, batch in batches.items():  # a chunk's env steps, by the region taken in
-                region_steps[:, r] += np.bincount(batch.members, minlength=len(seeds))
+                p.region_steps[:, r] += np.bincount(batch.members, minlength=len(seeds))
             for r, (obs, returns, members) in stream.take_entries().items():
                 controllers[r].remember(obs, returns, members)
             remaining = 1.0 - stream.steps / stage.steps
@@ -194,21 +230,28 @@ def train_group(
                 else:
                     controllers[r].train_value(batches[r])
                 check.parameters(controllers[r])
-            done_steps += chunk
+            p.done_steps += chunk
             bar.update(chunk)
-            while done_steps >= next_probe:
+            while p.done_steps >= p.next_probe:
                 values = _values_all(controllers, regions, probes_obs, len(seeds))
-                probes.append((done_steps, stage_index, values))
-                next_probe += every
+                p.probes.append((p.done_steps, stage_index, values))
+                p.next_probe += every
+            if snapshots and snapshots.due():
+                snapshot()
         for r, role in stage.roles.items():
             if role == LEARN:
-                final[r] = controllers[r]
-        offset = done_steps - stream.steps
-        curves.append(_region_curve(stream, task, method, stage_index, offset))
-        episodes.append(_episode_curve(stream, stage_index, offset))
+                p.final[r] = controllers[r]
+        offset = p.done_steps - stream.steps
+        p.curves.append(_region_curve(stream, task, method, stage_index, offset))
+        p.episodes.append(_episode_curve(stream, stage_index, offset))
+        p.stage, p.controllers, p.stream = stage_index + 1, None, None
+    if snapshots:
+        snapshot()  # trained: a run killed in its evaluation resumes there
     bar.close()
-    seconds = time.perf_counter() - t0
-    curves, episodes = pd.concat(curves, ignore_index=True), pd.concat(episodes, ignore_index=True)
+    seconds = p.seconds + time.perf_counter() - t0
+    curves = pd.concat(p.curves, ignore_index=True)
+    episodes = pd.concat(p.episodes, ignore_index=True)
+    final, probes, diverged = p.final, p.probes, p.diverged
     out: list[Trained | TrainingDiverged] = []
     for m in range(len(seeds)):
         if m in diverged:
@@ -223,7 +266,8 @@ def train_group(
                 episodes=_member(episodes, m),
                 probes=pd.DataFrame(rows, columns=["step", "stage", "values"]),
                 seconds=seconds,
-                env_steps=_env_steps(task, method, region_steps[m]),
+                env_steps=_env_steps(task, method, p.region_steps[m]),
+                resumed=list(p.resumed),
             )
         )
     return out

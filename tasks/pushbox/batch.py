@@ -54,6 +54,20 @@ class PushBoxBatch:
         self.steps = np.zeros(n, dtype=np.int64)
         self._rngs = [seeding.np_random(None)[0] for _ in range(n)]
 
+    # A training snapshot (btbench.sb3.snapshot) pickles the batch: its state is all in arrays
+    # and random streams; the MuJoCo model, scratch data and rollout runner are rebuilt, and
+    # the physics goes on bitwise as it would have (every step starts from `state`).
+    resumable = True
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in ("model", "_data", "_rollout")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.model = mujoco.MjModel.from_xml_string(self.config.xml())
+        self._data = mujoco.MjData(self.model)
+        self._rollout = rollout.Rollout(nthread=0)
+
     @property
     def qpos(self) -> np.ndarray:
         return self.state[:, self._qpos]
