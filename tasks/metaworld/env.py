@@ -28,6 +28,7 @@ with warnings.catch_warnings():  # metaworld warns about gymnasium APIs at impor
     warnings.simplefilter("ignore")
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS, ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
 
+from btbench.env_batch import EnvListBatch
 from btbench.errors import SpecError
 
 ENV_NAMES: tuple[str, ...] = tuple(ALL_V3_ENVIRONMENTS)
@@ -131,45 +132,20 @@ class MetaWorldEnv(gym.Env):
         self.raw.close()
 
 
-class MetaWorldBatch:
-    """`n` Meta-World episodes, one env per slot, stepped in turn; arrays in, arrays out, no
-    automatic reset (the core protocol of btbench.sb3.vec_env.BatchVecEnv). Slot i reset with
-    seed k plays exactly the episode of `MetaWorldEnv.reset(seed=k)`."""
+class MetaWorldBatch(EnvListBatch):
+    """`n` Meta-World episodes, one env per slot, stepped in turn (btbench.env_batch). Slot i
+    reset with seed k plays exactly the episode of `MetaWorldEnv.reset(seed=k)`."""
 
     def __init__(self, n: int, env_name: str, config: MetaWorldConfig = CONFIG) -> None:
-        self.n = n
-        self.envs = [MetaWorldEnv(env_name, config) for _ in range(n)]
-        self.observation_space = self.envs[0].observation_space
-        self.action_space = self.envs[0].action_space
-        self._obs = np.zeros((n, *self.observation_space.shape), dtype=np.float32)
-        self._ended = np.zeros(n, dtype=bool)  # finished and not reset: not stepped again
-
-    @property
-    def steps(self) -> np.ndarray:
-        return np.array([env.steps for env in self.envs])
-
-    def reset(self, slots: np.ndarray, seeds: list[int | None] | None = None) -> np.ndarray:
-        for k, i in enumerate(np.asarray(slots, dtype=np.int64)):
-            seed = None if seeds is None else seeds[k]
-            self._obs[i] = self.envs[i].reset(seed=seed)[0]
-            self._ended[i] = False
-        return self.observe()
-
-    def observe(self) -> np.ndarray:
-        return self._obs.copy()
+        super().__init__([MetaWorldEnv(env_name, config) for _ in range(n)])
 
     def step(self, actions: np.ndarray):
-        reward = np.zeros(self.n)
-        terminated = np.zeros(self.n, dtype=bool)
-        truncated = np.zeros(self.n, dtype=bool)
+        reward, terminated, truncated, infos = self.step_each(actions)
         progress, reach = np.zeros(self.n), np.zeros(self.n)
         success = np.zeros(self.n, dtype=bool)
-        for i in np.flatnonzero(~self._ended):
-            obs, reward[i], terminated[i], truncated[i], info = self.envs[i].step(actions[i])
-            self._obs[i] = obs
+        for i, info in infos.items():
             progress[i], reach[i] = info["progress"], info["reach_progress"]
             success[i] = info["is_success"]
-        self._ended |= terminated | truncated
         info = {
             "progress": progress,
             "reach_progress": reach,

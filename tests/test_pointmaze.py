@@ -1,0 +1,144 @@
+"""The `pointmaze` family (issue 23 item 2): multi-room PointMaze tasks whose regions are rooms."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from btbench import registry
+from btbench.cli import main
+from btbench.storage import complete_runs
+from btbench.tasks.pointmaze.env import (
+    LAYOUTS,
+    MazeMap,
+    PointMazeRoomsEnv,
+    goal_position,
+    position,
+)
+
+LAYOUT_NAMES = sorted(LAYOUTS)
+
+
+@pytest.mark.parametrize("name", LAYOUT_NAMES)
+def test_the_env_passes_gymnasiums_checker(name):
+    env = gym.make("btbench/PointMazeRooms-v0", layout_name=name)
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_an_unknown_layout_is_one_clear_error():
+    with pytest.raises(Exception, match="unknown pointmaze layout 'nope'; one of"):
+        registry.task("pointmaze:nope")
+
+
+@pytest.mark.parametrize("name", ["rooms", "fig1-mix"])
+def test_the_batched_core_is_the_env_step_by_step(name):
+    task = registry.task(f"pointmaze:{name}")
+    core = task.make_batch(3)
+    envs = [PointMazeRoomsEnv(name) for _ in range(3)]
+    obs = core.reset(np.arange(3), [5, 6, 7])
+    for i, env in enumerate(envs):
+        np.testing.assert_array_equal(obs[i], env.reset(seed=5 + i)[0])
+    rng = np.random.default_rng(0)
+    for _ in range(150):
+        actions = rng.uniform(-1, 1, (3, 2)).astype(np.float32)
+        obs, reward, terminated, truncated, _ = core.step(actions)
+        for i, env in enumerate(envs):
+            o, r, te, tr, _ = env.step(actions[i])
+            np.testing.assert_array_equal(obs[i], o)
+            assert (reward[i], terminated[i], truncated[i]) == (r, te, tr)
+        done = np.flatnonzero(terminated | truncated)
+        core.reset(done)
+        for i in done:
+            envs[i].reset()
+            np.testing.assert_array_equal(core.observe()[i], envs[i]._obs())
+
+
+@pytest.mark.parametrize("name", LAYOUT_NAMES)
+def test_episodes_start_in_room_1_and_the_regions_are_the_rooms(name):
+    task = registry.task(f"pointmaze:{name}")
+    core = task.make_batch(300)
+    obs = core.reset(np.arange(300), list(range(300)))
+    maze = core.envs[0].maze
+    assert (maze.room_at(position(obs, maze)) == 1).all()
+    assert (task.region_of(obs) == 0).all()
+    # A ball just inside each door of room 1 is in the next region.
+    doors = maze.exits[1]
+    probe = obs[: len(doors)].copy()
+    probe[:, :2] = (doors / maze.half_extent).astype(np.float32)
+    if name == "fig1-mix":  # the target is drawn on entering room 2: say A was
+        a = core.envs[0].config.targets()["A"]
+        probe[:, 4:7] = np.append(a / maze.half_extent, 1.0).astype(np.float32)
+    assert (task.region_of(probe) == 1).all()
+
+
+def test_the_mix_draws_its_target_on_entering_room_2_a_with_30_percent():
+    env = PointMazeRoomsEnv("fig1-mix")
+    maze, drawn = env.maze, []
+    door = maze.exits[1][0]
+    for seed in range(400):
+        obs, _ = env.reset(seed=seed)
+        assert obs[6] == 0.0 and (obs[4:6] == 0.0).all()  # unknown in room 1
+        raw = env.raw.point_env
+        raw.set_state(door - np.array([0.6, 0.0]), np.array([5.0, 0.0]))  # about to enter
+        obs, *_ = env.step(np.array([1.0, 0.0]))
+        assert obs[6] == 1.0
+        a = env.config.targets()["A"]
+        drawn.append(np.linalg.norm(goal_position(obs[None], maze)[0] - a) < 0.5)
+    share = np.mean(drawn)
+    assert 0.23 < share < 0.37  # 0.3 within about 3 standard errors (n = 400)
+
+
+def test_the_time_limit_is_twice_the_longest_path_at_top_speed():
+    maze = MazeMap("#####\n#1#2#\n#122#\n#####")
+    assert maze.path_length(maze.cells("1"), np.array([[1, 3]])) == 4  # from (1, 1)
+    # Figure 1's map: room 1's farthest cell is 17 cells (metres) from A; at 5 m/s and 20
+    # decisions per second a metre takes 4 decisions.
+    assert LAYOUTS["fig1-a"].time_limit == 2 * 17 * 4
+
+
+@pytest.mark.parametrize("name", LAYOUT_NAMES)
+def test_a_waypoint_controller_solves_every_layout_within_the_time_limit(name):
+    """Through the nearest door of each room, then to the target: the tasks are solvable."""
+    task = registry.task(f"pointmaze:{name}")
+    n = 16
+    core = task.make_batch(n)
+    maze = core.envs[0].maze
+    obs = core.reset(np.arange(n), list(range(n)))
+    done, success = np.zeros(n, bool), np.zeros(n, bool)
+    progress = np.zeros(n)
+    region = task.region_of(obs)
+    for _ in range(core.envs[0].config.time_limit):
+        xy = position(obs, maze)
+        room = maze.room_at(xy)
+        way = goal_position(obs, maze)
+        for k, doors in maze.exits.items():
+            pick = room == k
+            nearest = np.linalg.norm(xy[pick, None] - doors[None], axis=2).argmin(axis=1)
+            way[pick] = doors[nearest] + np.array([0.6, 0.0])  # through the door
+        actions = np.clip(2.0 * (way - xy) - 3.0 * obs[:, 2:4], -1, 1).astype(np.float32)
+        obs, _, terminated, truncated, info = core.step(actions)
+        live = ~done
+        name_of = task.region_order
+        reward = np.zeros(n)
+        for r in np.unique(region[live]):
+            pick = live & (region == r)
+            reward[pick] = task.region_rewards[name_of[r]](info)[pick]
+        progress += reward
+        success |= terminated & live
+        done |= terminated | truncated
+        region = task.region_of(obs)
+        if done.all():
+            break
+    assert success.all()
+    assert (progress > 0).all()  # the region rewards pay for moving toward the exits
+
+
+def test_the_smoke_tier_of_the_pointmaze_suite_end_to_end(tmp_path):
+    out = tmp_path / "pm"
+    assert main(["run", "pointmaze", "--tier", "smoke", "--out", str(out), "--workers", "2"]) == 0
+    assert len(complete_runs(out)) == 4 * 6
+    assert main(["report", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    for name in LAYOUT_NAMES:
+        assert f"## pointmaze:{name}" in text
+    assert "CCP (SAC) eta=0.5" in text
