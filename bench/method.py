@@ -4,6 +4,7 @@ A method states its rules once and every backend applies them (DESIGN.md, "Metho
 - `boundary_value`: v_plus of a forward crossing in the Restriction (Definition 2);
 - `cooperative_weight`: eta of a cooperative actor objective eta * Q_own + (1 - eta) * Q_next,
   or None for a plain actor; `blend_within`: where it blends (inf: at every state);
+  `next_critic`: what Q_next is at the current region's states (btbench.sb3.cooperative);
 - `monolithic`: one controller for the whole task instead of one per region;
 - `trains_backwards`: the boundary value reads the next regions' values, so a learning backend
   trains regions one at a time from the last to the first (Lemma 3) instead of all at once;
@@ -35,6 +36,7 @@ class NoParams:
 
 
 NextValue = Callable[[], np.ndarray]
+NEXT_CRITICS = ("extended", "next-replay")  # the choices of `next_critic`
 
 
 def param(default: Any, doc: str) -> Any:
@@ -71,6 +73,13 @@ class Method:
         """Where a cooperative objective blends: within this distance of the region's exit
         boundary (the task's `boundary_distance`); inf = at every state."""
         return math.inf
+
+    def next_critic(self) -> str:
+        """Q_next of a cooperative objective at the current region's states: "extended"
+        (Bellman backups over the current region with the next region's value at forward
+        crossings, as the tabular backend) or "next-replay" (the next region's own critic,
+        fitted on its own replay only; a learning backend only)."""
+        return "extended"
 
     def describe(self) -> str:
         return (self.__doc__ or self.name).strip().splitlines()[0]

@@ -10,10 +10,17 @@ from btbench.sb3.sac import SACController
 from btbench.tasks.pushbox import ENV_ID
 
 
-def controllers_with_data(random_replay, seeds: tuple[int, ...]) -> list[SACController]:
-    """One-seed SAC learners on push-box's spaces, each with the same 1024 replay rows."""
+def controllers_with_data(
+    random_replay, seeds: tuple[int, ...], n: int = 1024, crossing: float = 0.0
+) -> list[SACController]:
+    """One-seed SAC learners on push-box's spaces, each with the same `n` replay rows; a share
+    `crossing` of them forward crossings that earned a completion reward of 1."""
     env = gym.make(ENV_ID)
-    rows = random_replay(np.random.default_rng(0), 1024, obs_dim=env.observation_space.shape[0])
+    rng = np.random.default_rng(0)
+    rows = random_replay(rng, n, obs_dim=env.observation_space.shape[0])
+    crossed = rng.random(n) < crossing
+    rows.dones[crossed], rows.forward[crossed], rows.bonus[crossed] = 1.0, 1.0, 1.0
+    rows.rewards[crossed] += 1.0
     out = []
     for seed in seeds:
         controller = SACController(
@@ -29,24 +36,50 @@ def steps(controller: SACController, n: int) -> None:
         controller.update()
 
 
-def test_the_update_keeps_the_next_critic_and_is_sac_at_eta_one(random_replay):
-    """The next critic stays as it was (it is evaluated with detached parameters and is none
-    of this learner's), and eta = 1 trains bit for bit as the plain learner does."""
+@pytest.mark.parametrize("next_critic", ["extended", "next-replay"])
+def test_the_update_keeps_the_next_critic_and_is_sac_at_eta_one(random_replay, next_critic):
+    """The next critic stays as it was (it is read with detached parameters and is none of
+    this learner's), and eta = 1 trains bit for bit as the plain learner does."""
     blended, plain, other = controllers_with_data(random_replay, (0, 0, 1))
     next_before = other.critic.flat.detach().clone()
-    blended.cooperate(other, eta=1.0)
+    blended.cooperate(other, eta=1.0, next_critic=next_critic)
     for controller in (blended, plain):
         steps(controller, 20)
     assert th.equal(other.critic.flat, next_before) and other.critic.flat.grad is None
     for name in ("actor", "critic"):
         assert th.equal(getattr(blended, name).flat, getattr(plain, name).flat)
     assert th.equal(blended.target, plain.target)
-    cooperative, alone = controllers_with_data(random_replay, (0, 0))
-    cooperative.cooperate(other, eta=0.5)
+    cooperative, alone = controllers_with_data(random_replay, (0, 0), crossing=0.5)
+    cooperative.cooperate(other, eta=0.5, next_critic=next_critic)
     for controller in (cooperative, alone):
         steps(controller, 20)
     assert not th.equal(cooperative.actor.flat, alone.actor.flat)
     assert th.equal(other.critic.flat, next_before) and other.critic.flat.grad is None
+    assert other.actor.flat.grad is None
+
+
+def test_the_extended_critic_learns_the_next_regions_value_where_the_actor_reads_it(
+    random_replay,
+):
+    """Every row a forward crossing (a one-step region): the extended critic fits
+    r - completion + gamma * V_next(s'), V_next the next policy's soft value (here by Monte
+    Carlo over its actions), at the current region's states; the own critic fits r."""
+    own, other = controllers_with_data(random_replay, (0, 1), n=64, crossing=1.0)
+    own.cooperate(other, eta=0.5)
+    steps(own, 600)
+    obs, actions, rewards, next_obs, _, _, bonus = (
+        th.as_tensor(x)[None] for x in own.transitions(0)
+    )
+    with th.no_grad():
+        draws = [own._cooperation._next_value(next_obs, None) for _ in range(256)]
+        expected = rewards - bonus + own.gamma * th.stack(draws).mean(dim=0)
+        extended = own.q(obs, actions, own._cooperation.flat).amin(dim=1)
+        fitted_own = own.q(obs, actions).amin(dim=1)
+    spread = float(expected.max() - expected.min())
+    assert float((extended - expected).abs().mean()) < 0.1 * spread
+    assert float((fitted_own - rewards).abs().mean()) < 0.1 * float(rewards.max() - rewards.min())
+    apart = float((expected - rewards).abs().mean())  # completion out, the next value in
+    assert float((extended - fitted_own).abs().mean()) > 0.5 * apart
 
 
 def test_the_next_region_still_trains_its_own_critic(random_replay):
@@ -63,12 +96,13 @@ def test_blend_is_the_mixture_and_only_where_asked(random_replay):
     actions = th.zeros(1, 64, 2, requires_grad=True)
     q_own = own.q(obs, actions).amin(dim=1)
     q_next = other.q(obs, actions).amin(dim=1)
-    th.testing.assert_close(blend(q_own, obs, actions, other, 0.25), 0.25 * q_own + 0.75 * q_next)
+    mixed = blend(q_own, q_next, obs, 0.25, None)
+    th.testing.assert_close(mixed, 0.25 * q_own + 0.75 * q_next)
 
     def outside(o: th.Tensor) -> th.Tensor:
         return o[:, 0] > 0
 
-    q = blend(q_own, obs, actions, other, 0.0, where=outside)
+    q = blend(q_own, q_next, obs, 0.0, where=outside)
     inside = obs[..., 0] > 0
     assert th.equal(q[~inside], q_own[~inside])
     th.testing.assert_close(q[inside], q_next[inside])

@@ -5,8 +5,9 @@ import math
 import pytest
 
 from btbench import registry
-from btbench.errors import ParameterError, PluginError
+from btbench.errors import ParameterError, PluginError, SpecError
 from btbench.method import describe_params
+from btbench.tabular.solve import solve
 
 
 def test_built_in_methods_and_tasks_are_registered_through_entry_points():
@@ -39,11 +40,23 @@ def test_parameters_are_checked_by_name_and_type():
 
 
 def test_declared_parameters_are_listed_with_docs():
-    eta, within = describe_params(registry.method_class("cooperative-critic"))
+    eta, next_critic, within = describe_params(registry.method_class("cooperative-critic"))
     assert eta[:3] == ("eta", "float", 0.5)
     assert "cooperative ratio" in eta[3]
+    assert next_critic[:3] == ("next_critic", "str", "extended")
+    assert "Bellman backups" in next_critic[3]
     assert within[:3] == ("blend_within", "float", math.inf)
     assert "every state" in within[3]
+
+
+def test_next_critic_is_one_of_its_choices_and_the_tabular_backend_takes_extended_only():
+    ccp = registry.method_class("cooperative-critic")
+    assert ccp({"next_critic": "next-replay"}).next_critic() == "next-replay"
+    with pytest.raises(ParameterError, match="next_critic must be one of"):
+        ccp({"next_critic": "mine"})
+    task = registry.task("gridrooms-fig1-a")
+    with pytest.raises(SpecError, match="the tabular backend's Q_next is the extended critic"):
+        solve(task, ccp({"eta": 0.5, "next_critic": "next-replay"}))
 
 
 def test_blend_within_must_be_positive():

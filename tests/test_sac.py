@@ -165,7 +165,7 @@ def test_replay_writes_wrap_around_like_add():
     for start in (0, 3):
         obs = np.arange(start, start + 3, dtype=np.float32).reshape(-1, 1)
         controller.store(replay(obs, obs, obs[:, 0], obs + 0.5, np.zeros(3)))
-    obs, _, _, next_obs, _ = controller.transitions(0)
+    obs, _, _, next_obs, *_ = controller.transitions(0)
     assert controller.size[0] == 5 and controller._pos[0] == 1
     assert obs[:, 0].tolist() == [5, 1, 2, 3, 4]
     assert next_obs[:, 0].tolist() == [5.5, 1.5, 2.5, 3.5, 4.5]

@@ -76,6 +76,15 @@ class Replay:
     next_obs: np.ndarray
     dones: np.ndarray
     members: np.ndarray  # the seed (member of the group) of each row
+    # Forward crossings (1.0) and the boundary reward each row's reward includes (what a
+    # cooperative-critic's extended critic takes out, btbench.sb3.cooperative); None: zeros.
+    forward: np.ndarray | None = None
+    bonus: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("forward", "bonus"):
+            if getattr(self, name) is None:
+                setattr(self, name, np.zeros(len(self.obs), dtype=np.float32))
 
     def __len__(self) -> int:
         return len(self.obs)

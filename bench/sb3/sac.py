@@ -41,7 +41,7 @@ from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
 from torch import nn
 
 from btbench.errors import SpecError
-from btbench.sb3.cooperative import blend
+from btbench.sb3.cooperative import Cooperation
 from btbench.sb3.learners import Replay, _SpacesEnv
 from btbench.sb3.stacked import Members, StackedAdam, StackedMLP
 
@@ -110,6 +110,7 @@ class SACController:
         model = self.models[0]
         _check_covered(model)
         self.k = k = len(seeds)
+        self.seeds = list(seeds)
         self.gamma, self.tau, self.batch_size = model.gamma, model.tau, model.batch_size
         self.obs_dim = observation_space.shape[0]
         self.act_dim = action_space.shape[0]
@@ -137,7 +138,8 @@ class SACController:
         self._index = [th.Generator().manual_seed(seed) for seed in seeds]
         self._noise = [th.Generator().manual_seed(seed + 2**48) for seed in seeds]
         self._value_noise = [th.Generator().manual_seed(seed + 2**49) for seed in seeds]
-        width = 2 * self.obs_dim + self.act_dim + 2  # obs | action | reward | next obs | done
+        # obs | action | reward | next obs | done | forward crossing | boundary reward
+        width = 2 * self.obs_dim + self.act_dim + 4
         self._data = th.from_numpy(np.zeros((k, capacity, width), dtype=np.float32))
         self.capacity = capacity
         self._ring_starts = th.arange(k).unsqueeze(1) * capacity
@@ -145,7 +147,7 @@ class SACController:
         self._pos = np.zeros(k, dtype=np.int64)
         self._credit = np.zeros(k)
         self.alive = np.ones(k, dtype=bool)
-        self._blend: tuple[SACController, float, Any] | None = None
+        self._cooperation: Cooperation | None = None
 
     # -- acting and values
 
@@ -246,11 +248,16 @@ class SACController:
 
     # -- learning
 
-    def cooperate(self, next_controller: SACController, eta: float, where: Any = None) -> None:
-        """CCP's actor objective (btbench.sb3.cooperative): blend in the next region's critic."""
-        if not 0.0 <= eta <= 1.0:
-            raise ValueError(f"eta must be in [0, 1], got {eta}")
-        self._blend = (next_controller, eta, where)
+    def cooperate(
+        self,
+        next_controller: SACController,
+        eta: float,
+        where: Any = None,
+        next_critic: str = "extended",
+    ) -> None:
+        """CCP's actor objective (btbench.sb3.cooperative): blend in Q_next, the extended critic
+        or the next region's own (`next_critic`)."""
+        self._cooperation = Cooperation(self, next_controller, eta, where, next_critic)
 
     def train(self, replay: Replay, progress_remaining: float = 1.0) -> None:
         """Store each member's transitions; then `utd` gradient steps per new transition for
@@ -279,16 +286,19 @@ class SACController:
 
     def transitions(self, m: int) -> list[np.ndarray]:
         """Member m's replay ring as stored, slot by slot: obs, actions, rewards, next obs,
-        dones (the filled slots only)."""
+        dones, forward crossings, boundary rewards (the filled slots only)."""
         data = self._data[m, : self.size[m]].numpy()
         o, a = self.obs_dim, self.act_dim
-        obs, actions, rewards, next_obs, dones = np.split(data, np.cumsum([o, a, 1, o]), axis=1)
-        return [obs, actions, rewards[:, 0], next_obs, dones[:, 0]]
+        obs, actions, rewards, next_obs, *flags = np.split(
+            data, np.cumsum([o, a, 1, o, 1, 1]), axis=1
+        )
+        return [obs, actions, rewards[:, 0], next_obs, *(f[:, 0] for f in flags)]
 
     def update(self, active: th.Tensor | None = None) -> None:
         """One gradient step of SAC for the active members (all if None): entropy coefficient,
         critic, actor on the updated critic, Polyak target (SB3's `SAC.train` order)."""
-        obs, actions, rewards, next_obs, dones = self.sample(active)
+        batch = self.sample(active)
+        obs, actions, rewards, next_obs, dones = batch[:5]
         noise = self._noises(active, 2)
         actions_pi, log_prob = self._sample(obs, noise[0])
         if self.log_alpha is not None:
@@ -309,8 +319,9 @@ class SACController:
         critic_loss.backward()
         self.critic_optimizer.step(active)
         q_pi = self.q(obs, actions_pi, self.critic.flat.detach()).amin(dim=1)
-        if self._blend is not None:
-            q_pi = blend(q_pi, obs, actions_pi, *self._blend)
+        if self._cooperation is not None:
+            self._cooperation.critic_step(self, batch, (next_actions, next_log_prob, alpha), active)
+            q_pi = self._cooperation.actor_q(q_pi, obs, actions_pi, self)
         actor_loss = (alpha * log_prob - q_pi).mean(dim=1).sum()
         if actor_loss.requires_grad:  # False only where the actor is held fixed
             self.actor.flat.grad = None
@@ -324,7 +335,8 @@ class SACController:
 
     def sample(self, active: th.Tensor | None = None) -> list[th.Tensor]:
         """A minibatch per member from the filled part of its ring: (K, B, ...) obs, actions,
-        rewards, next obs, dones (rows of inactive members are slot 0)."""
+        rewards, next obs, dones, forward crossings, boundary rewards (rows of inactive members
+        are slot 0)."""
         index = th.zeros(self.k, self.batch_size, dtype=th.int64)
         for m in range(self.k):
             if active is None or active[m]:
@@ -334,8 +346,8 @@ class SACController:
         rows = self._data.view(-1, self._data.shape[-1]).index_select(0, index.view(-1))
         rows = rows.view(self.k, self.batch_size, -1)
         o, a = self.obs_dim, self.act_dim
-        obs, actions, rewards, next_obs, dones = rows.split([o, a, 1, o, 1], dim=-1)
-        return [obs, actions, rewards.squeeze(-1), next_obs, dones.squeeze(-1)]
+        obs, actions, rewards, next_obs, *flags = rows.split([o, a, 1, o, 1, 1, 1], dim=-1)
+        return [obs, actions, rewards.squeeze(-1), next_obs, *(f.squeeze(-1) for f in flags)]
 
     def _noises(self, active: th.Tensor | None, draws: int) -> list[th.Tensor]:
         """`draws` (K, B, act) noise tensors, each member's drawn in order from its stream."""
@@ -356,6 +368,8 @@ class SACController:
             replay.rewards[rows, None],
             replay.next_obs[rows],
             replay.dones[rows, None],
+            replay.forward[rows, None],
+            replay.bonus[rows, None],
         ]
         slots = (self._pos[m] + np.arange(n)) % self.capacity
         self._data.numpy()[m, slots] = np.concatenate(columns, axis=1)

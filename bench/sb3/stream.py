@@ -136,9 +136,11 @@ class SharedStream:
                 crossed = ~terminated[idx] & (nr != r)
                 forward = crossed & ((nr > r) | (nr < 0))
                 backward = crossed & (nr >= 0) & (nr < r)
+                bonus = np.zeros(idx.size)
                 if forward.any():
                     ahead = idx[forward]
-                    reward[forward] += self.boundary_value(r, next_obs[ahead], member[forward])
+                    bonus[forward] = self.boundary_value(r, next_obs[ahead], member[forward])
+                    reward += bonus
                 reward[backward] += self.task.backward_value
                 ends = terminated[idx] | crossed
                 end = ends | truncated[idx] | (t == n_steps - 1)
@@ -153,7 +155,8 @@ class SharedStream:
                     if r in self._follow:
                         self._accumulate(r, idx, reward, ends, truncated[idx], next_values)
                 else:
-                    store[r].add(obs[idx], raw, reward, next_obs[idx], ends, member)
+                    columns = (next_obs[idx], ends, forward, bonus, member)
+                    store[r].add(obs[idx], raw, reward, *columns)
                 if self._follow and forward.any():  # after the step: it may end a followed one
                     self._enter(idx[forward], nr[forward], next_obs)
                 self._region_return[idx] += reward
@@ -240,8 +243,9 @@ class SharedStream:
         controller = self.controllers[region]
         columns = [np.concatenate(c) for c in zip(*transitions.parts, strict=True)]
         if not controller.on_policy:
-            obs, actions, reward, next_obs, ends, members = columns
-            return Replay(obs, actions, reward, next_obs, ends.astype(np.float32), members)
+            obs, actions, reward, next_obs, ends, forward, bonus, members = columns
+            flags = ends.astype(np.float32), forward.astype(np.float32), bonus.astype(np.float32)
+            return Replay(obs, actions, reward, next_obs, flags[0], members, *flags[1:])
         obs, raw, reward, values, log_probs, next_values, ends, end, env, members = columns
         step = np.concatenate([np.full(len(p[0]), k) for k, p in enumerate(transitions.parts)])
         order = np.lexsort((step, env))  # each env's transitions in time order

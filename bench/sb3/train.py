@@ -341,7 +341,7 @@ def _cooperate(task: EnvTask, method: Method, controllers: dict, eta: float) -> 
             def where(obs: th.Tensor, region: int = region) -> th.Tensor:
                 return th.as_tensor(task.boundary_distance(region, obs.numpy()) < within)
 
-        own.cooperate(nxt, eta, where)
+        own.cooperate(nxt, eta, where, method.next_critic())
 
 
 def _refined(method: Method, roles: dict, controllers: dict) -> set[int]:

@@ -127,6 +127,11 @@ def _solve_regions(
     eta = method.cooperative_weight()
     if eta is not None and np.isfinite(method.blend_within()):
         raise SpecError(f"{method.name}: the tabular backend blends at every state (blend_within)")
+    if eta is not None and method.next_critic() != "extended":
+        raise SpecError(
+            f"{method.name}: the tabular backend's Q_next is the extended critic "
+            f"(next_critic 'extended'), not {method.next_critic()!r}"
+        )
     for i in reversed(range(task.n_regions)):
         states = task.region == i
         own_boundary = method.boundary_value(task.local_completion_reward, lambda: gamma * value)
