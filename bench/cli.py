@@ -1,4 +1,4 @@
-"""The `btbench` command: list, run, report."""
+"""The `btbench` command: list, run, report, compare."""
 
 from __future__ import annotations
 
@@ -139,7 +139,55 @@ def parser() -> argparse.ArgumentParser:
     rep.add_argument("run_dir", nargs="+", help="sweep folders; several join one report")
     rep.add_argument("--out", help="where to write (default: the first RUN_DIR)")
     rep.set_defaults(func=_report)
+    cmp = sub.add_parser(
+        "compare", help="regression / improvement / no change of a candidate against a reference"
+    )
+    cmp.add_argument("reference", help="the reference's sweep or results folder")
+    cmp.add_argument("candidate", help="the candidate's sweep or results folder")
+    cmp.add_argument("--alpha", type=float, default=0.01, help="one-sided level (default 0.01)")
+    cmp.add_argument(
+        "--min-effect",
+        action="append",
+        default=[],
+        metavar="METRIC=VALUE",
+        help="smallest change that counts, e.g. 'success rate=0.05' (defaults: success rate "
+        "0.05, accumulated reward 0.1); the reference's seed spread counts when larger",
+    )
+    cmp.add_argument("--out", help="where verdict.md and verdict.json go (default: CANDIDATE)")
+    cmp.set_defaults(func=_compare)
     return p
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from btbench import compare
+
+    effects = {}
+    for item in args.min_effect:
+        name, sep, value = item.rpartition("=")
+        name = name.replace("_", " ")
+        if not sep or name not in compare.LEARNED:
+            known = list(compare.LEARNED)
+            raise BtbenchError(f"--min-effect {item!r}: expected METRIC=VALUE, METRIC in {known}")
+        try:
+            effects[name] = float(value)
+        except ValueError as exc:
+            raise BtbenchError(f"--min-effect {item!r}: {value!r} is not a number") from exc
+    reference, candidate = Path(args.reference), Path(args.candidate)
+    for folder in (reference, candidate):
+        if not folder.is_dir():
+            raise BtbenchError(f"{str(folder)!r} is not a folder")
+    verdicts = compare.compare(reference, candidate, args.alpha, effects)
+    meta = {"reference": str(reference), "candidate": str(candidate), "alpha": args.alpha}
+    md, js = compare.write(verdicts, Path(args.out or candidate), meta | {"min_effect": effects})
+    print(compare.markdown(verdicts), end="")
+    for v in compare.regressions(verdicts):
+        print(
+            f"btbench: regression: {v.task} / {v.configuration} / {v.metric}: "
+            f"{v.reference:.4g} -> {v.candidate:.4g} ({v.test})",
+            file=sys.stderr,
+        )
+    print(f"wrote {md} and {js}")
+    return 1 if compare.regressions(verdicts) else 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -199,3 +199,38 @@ def probe_distance(
     mean = float(per_layout.mean())
     half = 1.96 * float(per_layout.std(ddof=1)) / np.sqrt(layouts) if layouts > 1 else 0.0
     return mean, mean - half, mean + half
+
+
+def hierarchical_bootstrap(
+    reference: list[np.ndarray],
+    candidate: list[np.ndarray],
+    reps: int = 20_000,
+    seed: int = 0,
+) -> np.ndarray:
+    """(reps,) bootstrap draws of mean(candidate) - mean(reference), each side a list of per-seed
+    arrays of episode outcomes, paired by seed (the same length: seed k of both sides ran the
+    same configuration and seed): seeds resampled with replacement, the same on both sides, then
+    each drawn seed's episodes on each side (its mean redrawn as the mean of as many episodes
+    drawn with replacement: binomially for 0/1 outcomes, else normally with the episodes'
+    standard error, which is what resampling hundreds of episodes gives). With few seeds the
+    episodes carry the evidence that seeds alone cannot (3 against 3 seeds cannot reach
+    p < 0.05 by ranks), and the pairing keeps seed-to-seed differences out of Delta."""
+    if len(reference) != len(candidate) or not reference:
+        raise ValueError("hierarchical_bootstrap pairs seeds: give both sides the same seeds")
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(len(reference), size=(reps, len(reference)))
+    return _draw_means(candidate, pick, rng) - _draw_means(reference, pick, rng)
+
+
+def _draw_means(groups: list[np.ndarray], pick: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    means = np.empty(pick.shape)
+    for i, values in enumerate(np.asarray(g, dtype=float) for g in groups):
+        n, chosen = len(values), pick == i
+        count = int(chosen.sum())
+        if np.isin(values, (0.0, 1.0)).all():
+            draws = rng.binomial(n, values.mean(), size=count) / n
+        else:
+            se = values.std(ddof=1) / np.sqrt(n) if n > 1 else 0.0
+            draws = values.mean() + se * rng.standard_normal(count)
+        means[chosen] = draws
+    return means.mean(axis=1)

@@ -1,0 +1,196 @@
+"""`btbench compare REFERENCE CANDIDATE`: did the candidate's results regress against the
+reference's, configuration by configuration?
+
+Runs are matched by their configuration's identity (the fingerprint without the seed: task,
+method, parameters, given controllers, algorithm, tier and budget), never by name alone. Per
+matched configuration and headline metric the verdict is one of regression, improvement, no
+detectable change:
+- learned tasks (success rate, accumulated reward): Delta = candidate - reference over the
+  seeds both ran, from a paired hierarchical bootstrap (seeds, then episodes within seeds;
+  btbench.metrics), which carries the noise of the reference's seeds and episodes. A regression
+  is Delta below -min_effect with one-sided confidence 1 - alpha (the (1 - alpha) quantile of the
+  bootstrap Delta is below -min_effect); an improvement the mirror image; a change smaller
+  than the metric's minimum effect is never a verdict, however many episodes show it;
+- tabular tasks are exact: any metric or state value that moved by more than 1e-9 is a
+  regression.
+Each verdict says how many seeds and episodes it rests on. The exit status is 0 when nothing
+regressed, 1 when something did, 2 on bad input (nothing comparable, different tiers).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from btbench import report_input
+from btbench.errors import SpecError
+from btbench.metrics import hierarchical_bootstrap
+from btbench.report import NEEDS, TABULAR_COLUMNS
+from btbench.safe_write import write_text
+
+EXACT = 1e-9  # a tabular change beyond this is a regression
+# Learned headline metrics: column of the episodes table, and the default minimum effect.
+LEARNED = {"success rate": ("success", 0.05), "accumulated reward": ("accumulated_reward", 0.1)}
+REGRESSION, IMPROVEMENT, SAME = "regression", "improvement", "no detectable change"
+
+
+@dataclass(frozen=True)
+class Verdict:
+    task: str
+    configuration: str
+    metric: str
+    reference: float
+    candidate: float
+    verdict: str
+    test: str  # what decided it, with what it rests on
+
+
+# What compare reads of a run: a reference keeps its evaluation episodes, not its raw probes.
+COMPARE_NEEDS: report_input.Needs = {
+    "tabular": NEEDS["tabular"],
+    "learned": {"metrics": {}, "episodes": NEEDS["learned"]["episodes"]},
+}
+
+
+def _groups(root: Path) -> tuple[dict[tuple[str, str], list[dict]], report_input.Collected]:
+    got = report_input.collect([root], COMPARE_NEEDS)
+    groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for row in got.rows:
+        groups[row["task"], row["configuration_fingerprint"]].append(row)
+    return groups, got
+
+
+def compare(
+    reference: Path,
+    candidate: Path,
+    alpha: float = 0.01,
+    min_effect: dict[str, float] | None = None,
+) -> list[Verdict]:
+    """Every verdict, in a stable order; SpecError when nothing is comparable or the tiers
+    differ."""
+    if not 0.0 < alpha < 0.5:
+        raise SpecError(f"--alpha must be in (0, 0.5), got {alpha}")
+    effects = {name: effect for name, (_, effect) in LEARNED.items()} | (min_effect or {})
+    ref, ref_got = _groups(reference)
+    cand, cand_got = _groups(candidate)
+    tiers = {r["tier"] for rows in ref.values() for r in rows}
+    cand_tiers = {r["tier"] for rows in cand.values() for r in rows}
+    if tiers and cand_tiers and tiers != cand_tiers:
+        shown = f"reference {sorted(tiers)}, candidate {sorted(cand_tiers)}"
+        raise SpecError(f"different tiers: {shown}")
+    shared = sorted(set(ref) & set(cand))
+    if not shared:
+        raise SpecError(
+            f"nothing comparable: no configuration of {str(candidate)!r} ran as in "
+            f"{str(reference)!r} (same task, method, parameters, given, algorithm and tier)"
+        )
+    out = []
+    for key in shared:
+        a, b = _by_seed(ref[key]), _by_seed(cand[key])
+        tables = ref_got.tables, cand_got.tables
+        if a[0]["_kind"] == "tabular":
+            out.extend(_exact(a, b, tables))
+        else:
+            out.extend(_learned(a, b, tables, alpha, effects))
+    return out
+
+
+def _by_seed(rows: list[dict]) -> list[dict]:
+    return sorted(rows, key=lambda r: r["seed"])
+
+
+def _label(rows: list[dict]) -> tuple[str, str]:
+    return rows[0]["task"], rows[0]["_display"]
+
+
+def _learned(ref, cand, tables, alpha, effects) -> list[Verdict]:
+    seeds = sorted({r["seed"] for r in ref} & {r["seed"] for r in cand})
+    if not seeds:
+        return []
+    ref = [r for r in ref if r["seed"] in seeds]
+    cand = [r for r in cand if r["seed"] in seeds]
+    out = []
+    for metric, (column, _) in LEARNED.items():
+        sides = [
+            [tables[i][row["_run_dir"]]["episodes"][column].to_numpy(float) for row in rows]
+            for i, rows in enumerate((ref, cand))
+        ]
+        threshold = effects[metric]
+        delta = hierarchical_bootstrap(*sides)
+        low, high = np.quantile(delta, [alpha, 1.0 - alpha])
+        verdict = REGRESSION if high < -threshold else IMPROVEMENT if low > threshold else SAME
+        episodes = [sum(len(v) for v in side) for side in sides]
+        test = (
+            f"paired hierarchical bootstrap (seeds, then episodes), Delta "
+            f"{float(delta.mean()):+.4g}, one-sided {1 - alpha:.0%} bounds [{low:+.4g}, "
+            f"{high:+.4g}] against the minimum effect {threshold:g}; {len(seeds)} seeds "
+            f"{seeds}, episodes {episodes[0]} vs {episodes[1]}"
+        )
+        means = [float(np.mean([v.mean() for v in side])) for side in sides]
+        out.append(Verdict(*_label(ref), metric, means[0], means[1], verdict, test))
+    return out
+
+
+def _exact(ref, cand, tables) -> list[Verdict]:
+    out = []
+    seeds = sorted({r["seed"] for r in ref} & {r["seed"] for r in cand})
+    pairs = [(a, b) for a in ref for b in cand if a["seed"] == b["seed"] and a["seed"] in seeds]
+    for column, name in TABULAR_COLUMNS:
+        worst = max(_change(a[column], b[column]) for a, b in pairs)
+        verdict = REGRESSION if not worst <= EXACT else SAME
+        test = f"exact: largest change {worst:.3g} over seeds {seeds} (allowed {EXACT:g})"
+        values = [float(np.mean([p[i][column] for p in pairs])) for i in (0, 1)]
+        out.append(Verdict(*_label(ref), name, *values, verdict, test))
+    worst = 0.0
+    for a, b in pairs:
+        va = tables[0][a["_run_dir"]]["values"]["v_config"].to_numpy(float)
+        vb = tables[1][b["_run_dir"]]["values"]["v_config"].to_numpy(float)
+        if va.shape != vb.shape:
+            worst = np.inf
+            continue
+        worst = max([worst, *(_change(x, y) for x, y in zip(va, vb, strict=True))])
+    verdict = REGRESSION if not worst <= EXACT else SAME
+    test = f"exact: largest change of a state's V_config {worst:.3g} (allowed {EXACT:g})"
+    out.append(Verdict(*_label(ref), "state values", 0.0, worst, verdict, test))
+    return out
+
+
+def _change(x: float, y: float) -> float:
+    """|x - y|, 0 for equal infinities or two NaNs, inf when only one is NaN."""
+    x, y = float(x), float(y)
+    if x == y or (np.isnan(x) and np.isnan(y)):
+        return 0.0
+    return float(abs(x - y)) if not (np.isnan(x) or np.isnan(y)) else np.inf
+
+
+def markdown(verdicts: list[Verdict]) -> str:
+    lines = [
+        "| task | configuration | metric | reference | candidate | verdict | test |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for v in verdicts:
+        cells = [v.task, v.configuration, v.metric, f"{v.reference:.4g}", f"{v.candidate:.4g}"]
+        shown = f"**{v.verdict}**" if v.verdict == REGRESSION else v.verdict
+        lines.append("| " + " | ".join([*cells, shown, v.test]) + " |")
+    regressed = sum(v.verdict == REGRESSION for v in verdicts)
+    lines += ["", f"{regressed} regression(s) in {len(verdicts)} verdicts."]
+    return "\n".join(lines) + "\n"
+
+
+def write(verdicts: list[Verdict], out: Path, meta: dict[str, Any]) -> tuple[Path, Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    md, js = out / "verdict.md", out / "verdict.json"
+    head = f"# btbench compare\n\n{meta['reference']} -> {meta['candidate']}\n\n"
+    write_text(md, head + markdown(verdicts))
+    body = {**meta, "verdicts": [asdict(v) for v in verdicts]}
+    write_text(js, json.dumps(body, indent=2, sort_keys=True, default=str) + "\n")
+    return md, js
+
+
+def regressions(verdicts: list[Verdict]) -> list[Verdict]:
+    return [v for v in verdicts if v.verdict == REGRESSION]

@@ -1,0 +1,115 @@
+"""`btbench compare` (issue 24 item 1): verdicts of a candidate against a committed reference."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from btbench.cli import main
+
+REFERENCES = Path(__file__).resolve().parents[1] / "results" / "reference"
+PUSH = REFERENCES / "metaworld-nightly" / "runs" / "metaworld-push"  # 8 configurations, 3 seeds
+FIG1 = REFERENCES / "gridrooms" / "runs" / "gridrooms-fig1-a"
+
+
+def copy(source: Path, dest: Path) -> Path:
+    shutil.copytree(source, dest / source.name)
+    return dest
+
+
+def edit_episodes(root: Path, configuration: str, edit) -> None:
+    for path in sorted((root / PUSH.name / configuration).glob("seed-*/episodes.parquet")):
+        path.chmod(0o644)
+        frame = pd.read_parquet(path)
+        edit(frame).to_parquet(path, index=False)
+
+
+def compare(tmp_path, capsys, reference: Path, candidate: Path) -> tuple[int, str, str, dict]:
+    out = tmp_path / "verdict"
+    code = main(["compare", str(reference), str(candidate), "--out", str(out)])
+    captured = capsys.readouterr()
+    verdict = json.loads((out / "verdict.json").read_text()) if code != 2 else {}
+    return code, captured.out, captured.err, verdict
+
+
+def test_a_reference_against_itself_has_no_regression(tmp_path, capsys):
+    ref = copy(PUSH, tmp_path / "ref")
+    code, out, _, verdict = compare(tmp_path, capsys, ref, ref)
+    assert code == 0
+    assert len(verdict["verdicts"]) == 8 * 2  # configurations x (success rate, reward)
+    assert {v["verdict"] for v in verdict["verdicts"]} == {"no detectable change"}
+    assert "0 regression(s) in 16 verdicts" in out
+
+
+def test_successes_lowered_by_10_points_in_one_configuration_are_a_regression(tmp_path, capsys):
+    ref, cand = copy(PUSH, tmp_path / "ref"), copy(PUSH, tmp_path / "cand")
+    rng = np.random.default_rng(0)
+
+    def lower(frame: pd.DataFrame) -> pd.DataFrame:
+        won = np.flatnonzero(frame["success"].to_numpy())
+        lost = rng.choice(won, size=round(0.10 * len(frame)), replace=False)
+        frame.loc[lost, "success"] = False
+        return frame
+
+    edit_episodes(cand, "Local_+_Degraded", lower)
+    code, _, err, verdict = compare(tmp_path, capsys, ref, cand)
+    assert code == 1
+    regressions = [v for v in verdict["verdicts"] if v["verdict"] == "regression"]
+    assert [(v["configuration"], v["metric"]) for v in regressions] == [
+        ("Local + Degraded", "success rate")
+    ]
+    assert "regression: metaworld-push / Local + Degraded / success rate" in err
+    assert "3 seeds [0, 1, 2], episodes 1500 vs 1500" in regressions[0]["test"]
+
+
+def test_seed_noise_alone_is_no_regression(tmp_path, capsys):
+    ref, cand = copy(PUSH, tmp_path / "ref"), copy(PUSH, tmp_path / "cand")
+    rng = np.random.default_rng(1)
+    for configuration in sorted(p.name for p in (cand / PUSH.name).iterdir()):
+        edit_episodes(
+            cand,
+            configuration,
+            lambda f: f.iloc[rng.integers(len(f), size=len(f))].reset_index(drop=True),
+        )
+    code, _, _, verdict = compare(tmp_path, capsys, ref, cand)
+    assert code == 0
+    assert "regression" not in {v["verdict"] for v in verdict["verdicts"]}
+
+
+def test_a_tabular_value_changed_by_1e_6_is_a_regression(tmp_path, capsys):
+    ref, cand = copy(FIG1, tmp_path / "ref"), copy(FIG1, tmp_path / "cand")
+    path = cand / FIG1.name / "local" / "seed-0" / "values.parquet"
+    path.chmod(0o644)
+    values = pd.read_parquet(path)
+    values.loc[3, "v_config"] += 1e-6
+    values.to_parquet(path, index=False)
+    code, _, err, verdict = compare(tmp_path, capsys, ref, cand)
+    assert code == 1
+    regressions = [v for v in verdict["verdicts"] if v["verdict"] == "regression"]
+    assert [(v["configuration"], v["metric"]) for v in regressions] == [("local", "state values")]
+    assert "largest change of a state's V_config 1e-06" in err
+
+
+def test_nothing_comparable_or_different_tiers_exit_2(tmp_path, capsys):
+    ref, cand = copy(PUSH / "Local_SAC", tmp_path / "ref"), copy(PUSH / "VF_SAC", tmp_path / "c")
+    assert main(["compare", str(ref), str(cand)]) == 2
+    assert "nothing comparable" in capsys.readouterr().err
+    ref = copy(PUSH, tmp_path / "whole")
+    other = copy(PUSH, tmp_path / "other")
+    for path in (other / PUSH.name).rglob("manifest.json"):
+        path.chmod(0o644)
+        manifest = json.loads(path.read_text())
+        manifest["config"]["tier"] = "paper"
+        path.write_text(json.dumps(manifest))
+    assert main(["compare", str(ref), str(other)]) == 2
+    assert "different tiers" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("bad", ["success=0.1", "success rate=lots"])
+def test_a_bad_minimum_effect_is_one_clear_error(tmp_path, capsys, bad):
+    ref = copy(PUSH, tmp_path / "ref")
+    assert main(["compare", str(ref), str(ref), "--min-effect", bad]) == 2
+    assert "--min-effect" in capsys.readouterr().err
