@@ -190,12 +190,16 @@ def paired_contrast(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> Contra
     return Contrast(float(d.mean()), low, high, improvement, p, len(d), "episodes")
 
 
-def probe_distance(
-    values: np.ndarray, reference: np.ndarray, layouts: int
-) -> tuple[float, float, float]:
-    """Mean abs(V_config - V_single) over probe states with a 95% CI over the example layouts
-    (paper Figure 10: 100 example states x 625 agent positions each)."""
-    per_layout = np.abs(values - reference).reshape(layouts, -1).mean(axis=1)
+def layout_distances(values: np.ndarray, reference: np.ndarray, layouts: int) -> np.ndarray:
+    """(layouts,) mean abs(V_config - V_single) over each example layout's probe states (the
+    probe states come in `layouts` equal groups)."""
+    return np.abs(values - reference).reshape(layouts, -1).mean(axis=1)
+
+
+def layout_ci(per_layout: np.ndarray) -> tuple[float, float, float]:
+    """The mean of per-layout distances with its normal 95% CI over the layouts."""
+    per_layout = np.asarray(per_layout, dtype=float)
+    layouts = len(per_layout)
     mean = float(per_layout.mean())
     half = 1.96 * float(per_layout.std(ddof=1)) / np.sqrt(layouts) if layouts > 1 else 0.0
     return mean, mean - half, mean + half

@@ -204,10 +204,28 @@ def _task_section(
     return _env_section(task, rows, got, figures)
 
 
-def _env_section(
-    task: str, rows: pd.DataFrame, got: Collected, figures: Path
-) -> tuple[list[str], list[Path]]:
-    runs = [
+def vf_distance_tables(sweep: Path) -> dict[Path, pd.DataFrame]:
+    """Run folder -> its `vf_distance` table (step, layout, distance; empty for single), for
+    every learned run under `sweep` that has probe values: what a committed reference keeps
+    instead of the raw probes (results/copy_sweep.py), and what a report of it then reads."""
+    got = report_input.collect([Path(sweep)], NEEDS)
+    table = pd.DataFrame(got.rows)
+    out: dict[Path, pd.DataFrame] = {}
+    if table.empty:
+        return out
+    for task, rows in table[table["_kind"] == "learned"].groupby("task", sort=True):
+        runs = _runs(rows, got)
+        layouts = registry.task(str(task)).probe_layouts
+        found = report_env.layout_tables(runs, layouts)
+        empty = pd.DataFrame({"step": [], "layout": [], "distance": []})
+        for i, row in enumerate(rows.to_dict("records")):
+            if "probes" in got.tables[row["_run_dir"]]:
+                out[Path(row["_run_dir"])] = found.get(i, empty)
+    return out
+
+
+def _runs(rows: pd.DataFrame, got: Collected) -> list[report_env.Run]:
+    return [
         report_env.Run(
             configuration=row["configuration"],
             method=row["method"],
@@ -220,6 +238,12 @@ def _env_section(
         )
         for row in rows.to_dict("records")
     ]
+
+
+def _env_section(
+    task: str, rows: pd.DataFrame, got: Collected, figures: Path
+) -> tuple[list[str], list[Path]]:
+    runs = _runs(rows, got)
     loaded = registry.task(task)
     named = [tuple(p) for sweep in got.sweeps for p in sweep.get("contrasts", [])]
     calibration = {s for sweep in got.sweeps for s in _calibration_seeds(sweep)}

@@ -24,8 +24,9 @@ from btbench.escape import markdown, mpl  # noqa: E402
 from btbench.metrics import (  # noqa: E402
     bootstrap_ci,
     iqm,
+    layout_ci,
+    layout_distances,
     performance_profile,
-    probe_distance,
     stratified_bootstrap_ci,
 )
 from btbench.suite import slug  # noqa: E402
@@ -40,6 +41,8 @@ TABLES = {
     },
     "curves": {"step": "number", "stage": "any", "region": "any", "return": "number"},
     "probes": {"step": "number", "values": "arrays"},
+    # A committed reference's summary of its probes (btbench.report: vf_distance_tables).
+    "vf_distance": {"step": "number", "layout": "number", "distance": "number"},
 }
 
 
@@ -74,22 +77,44 @@ def _reference(runs: list[Run]) -> dict[tuple[str, str, int], np.ndarray]:
     """Final probe values of the monolithic policy (pi_E) per algorithm, tier and seed."""
     out = {}
     for run in runs:
-        if run.is_reference:
+        if run.is_reference and "probes" in run.tables:
             probes = run.table("probes")
             out[run.algorithm, run.tier, run.seed] = np.asarray(probes["values"].iloc[-1])
     return out
 
 
+def layout_tables(runs: list[Run], layouts: int) -> dict[int, pd.DataFrame]:
+    """Index in `runs` -> (step, layout, distance): the run's value-function distance to single
+    (of its algorithm, tier and seed; its final values) per example layout at each checkpoint;
+    a run's stored `vf_distance` table where it has no probes (a committed reference keeps
+    these summaries, not the raw probe values)."""
+    reference = _reference(runs)
+    out = {}
+    for i, run in enumerate(runs):
+        if run.is_reference:
+            continue
+        if "vf_distance" in run.tables and "probes" not in run.tables:
+            out[i] = run.table("vf_distance")
+            continue
+        key = (run.algorithm, run.tier, run.seed)
+        if key not in reference:
+            continue
+        rows = [
+            {"step": step, "layout": k, "distance": d}
+            for step, values in run.table("probes")[["step", "values"]].itertuples(index=False)
+            for k, d in enumerate(layout_distances(np.asarray(values), reference[key], layouts))
+        ]
+        out[i] = pd.DataFrame(rows, columns=["step", "layout", "distance"])
+    return out
+
+
 def distances(runs: list[Run], layouts: int) -> pd.DataFrame:
     """Value-function distance to single at each checkpoint, per configuration and seed."""
-    reference = _reference(runs)
     rows = []
-    for run in runs:
-        key = (run.algorithm, run.tier, run.seed)
-        if key not in reference or run.is_reference:
-            continue
-        for step, values in run.table("probes")[["step", "values"]].itertuples(index=False):
-            mean, lo, hi = probe_distance(np.asarray(values), reference[key], layouts)
+    for i, table in layout_tables(runs, layouts).items():
+        run = runs[i]
+        for step, part in table.groupby("step", sort=True):
+            mean, lo, hi = layout_ci(part.sort_values("layout")["distance"].to_numpy())
             rows.append(
                 {
                     "configuration": run.configuration,

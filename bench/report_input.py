@@ -40,6 +40,9 @@ _KINDS = {
 }
 # backend kind ("tabular" or "learned") -> table name -> column -> kind
 Needs = dict[str, dict[str, dict[str, str]]]
+# Tables that stand in for each other: a run needs one of the two. A committed reference keeps
+# the per-layout value-function distances (`vf_distance`), not the raw probe values.
+ALTERNATIVES = {"probes": "vf_distance", "vf_distance": "probes"}
 
 
 @dataclass(frozen=True)
@@ -254,7 +257,15 @@ def _read_run(folder: Path, needs: Needs) -> tuple[dict[str, Any], dict[str, pd.
     except Exception as exc:  # a family factory may raise anything for a variant it lacks
         raise _Unreadable(f"task {config['task']!r} not available: {_short(exc)}") from exc
     kind = "tabular" if getattr(task, "backend", None) == "tabular" else "learned"
-    tables = {name: _read_table(folder, name, columns) for name, columns in needs[kind].items()}
+    tables = {}
+    for name, columns in needs[kind].items():
+        other = ALTERNATIVES.get(name)
+        if other in needs[kind] and not os.path.lexists(folder / f"{name}.parquet"):
+            continue  # its alternative must then be there (checked below)
+        tables[name] = _read_table(folder, name, columns)
+    for name, other in ALTERNATIVES.items():
+        if name in needs[kind] and other in needs[kind] and not {name, other} & set(tables):
+            raise _Unreadable(f"missing {name}.parquet (or {other}.parquet)")
     if tables["metrics"].empty:
         raise _Unreadable("metrics.parquet has no rows")
     metrics = {str(k): v for k, v in tables["metrics"].iloc[0].items() if _is_number(v)}

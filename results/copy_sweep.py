@@ -1,7 +1,8 @@
 """Copy a sweep's report and its finished runs' small tables into the repository (the rule of
-results/README.md: manifests, metrics, evaluation episodes and per-checkpoint curves; never
-models, raw probe values or per-episode training logs). Unfinished runs (`.partial`) are
-skipped; running it again after more runs finish adds them.
+results/README.md: manifests, metrics, evaluation episodes, per-checkpoint curves and the
+value-function distance per probe layout and checkpoint, `vf_distance.parquet`; never models,
+raw probe values or per-episode training logs). Unfinished runs (`.partial`) are skipped;
+running it again after more runs finish adds them. `btbench report DEST` reads the copy.
 
     btbench report SWEEP && python results/copy_sweep.py SWEEP DEST
 """
@@ -12,6 +13,7 @@ import argparse
 import shutil
 from pathlib import Path
 
+from btbench.report import vf_distance_tables
 from btbench.storage import complete_runs
 
 REPORT = ("report.csv", "report.md", "sweep.json")
@@ -29,12 +31,15 @@ def copy_sweep(sweep: Path, dest: Path) -> list[Path]:
     if (sweep / "figures").is_dir():
         shutil.copytree(sweep / "figures", dest / "figures", dirs_exist_ok=True)
     copied = []
+    summaries = {run.resolve(): table for run, table in vf_distance_tables(sweep).items()}
     for run in complete_runs(sweep):
         relative = run.relative_to(sweep)
         (dest / relative).mkdir(parents=True, exist_ok=True)
         for name in TABLES:
             if (run / name).is_file():
                 shutil.copy2(run / name, dest / relative / name)
+        if run.resolve() in summaries:
+            summaries[run.resolve()].to_parquet(dest / relative / "vf_distance.parquet", index=False)
         copied.append(relative)
     return copied
 

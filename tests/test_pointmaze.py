@@ -1,5 +1,9 @@
 """The `pointmaze` family (issue 23 item 2): multi-room PointMaze tasks whose regions are rooms."""
 
+import subprocess
+import sys
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -142,3 +146,13 @@ def test_the_smoke_tier_of_the_pointmaze_suite_end_to_end(tmp_path):
     for name in LAYOUT_NAMES:
         assert f"## pointmaze:{name}" in text
     assert "CCP (SAC) eta=0.5" in text
+    # What a reference keeps (results/copy_sweep.py: no raw probes, the per-layout VF distance
+    # instead) reports the same tables.
+    copy = tmp_path / "copy"
+    script = Path(__file__).resolve().parents[1] / "results" / "copy_sweep.py"
+    subprocess.run([sys.executable, str(script), str(out), str(copy)], check=True)
+    assert not list(copy.rglob("probes.parquet")) and list(copy.rglob("vf_distance.parquet"))
+    assert main(["report", str(copy)]) == 0
+    rows = [line for line in text.splitlines() if line.startswith("| ")]
+    again = (copy / "report.md").read_text().splitlines()
+    assert rows == [line for line in again if line.startswith("| ")]
