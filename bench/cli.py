@@ -1,4 +1,4 @@
-"""The `btbench` command: list, run, report, compare."""
+"""The `btbench` command: list, run, nightly, report, compare."""
 
 from __future__ import annotations
 
@@ -42,6 +42,11 @@ def _list(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     loaded = suite.load(args.suite)
     out = Path(args.out) if args.out else DEFAULT_RESULTS / suite.slug(loaded.name)
+    return _sweep(loaded, out, args)
+
+
+def _sweep(loaded: suite.Suite, out: Path, args: argparse.Namespace) -> int:
+    """Run (or resume) a suite's tier into `out`; 0 if every run finished, 1 if one failed."""
     t0 = time.perf_counter()
     try:
         results = runner.run_suite(
@@ -90,6 +95,45 @@ def _positive(text: str) -> int:
     return value
 
 
+def _run_options(cmd: argparse.ArgumentParser) -> None:
+    cmd.add_argument(
+        "--workers",
+        type=_positive,
+        default=None,
+        help="parallel runs or seed groups (default: CPUs; with --address, the cluster's CPUs)",
+    )
+    cmd.add_argument(
+        "--seed-batch",
+        type=_positive,
+        default=runner.SEED_BATCH,
+        metavar="K",
+        help="train runs that differ only in seed together, K at most (default "
+        f"{runner.SEED_BATCH}; 1: one run at a time)",
+    )
+    cmd.add_argument(
+        "--executor",
+        default="local",
+        choices=runner.EXECUTORS,
+        help="local: worker processes here; ray: one Ray task per seed group (pip install "
+        '-e ".[ray]")',
+    )
+    cmd.add_argument(
+        "--address",
+        help="with --executor ray: the Ray cluster to run on (default: a local Ray instance); "
+        "--out must be storage its nodes share",
+    )
+    cmd.add_argument(
+        "--rerun-stale",
+        action="store_true",
+        help="redo finished runs whose settings differ from the suite's (default: refuse)",
+    )
+    cmd.add_argument(
+        "--save-models",
+        action="store_true",
+        help="also save each run's trained models under RUN/models/ (large; nothing reads them)",
+    )
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="btbench", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -98,43 +142,24 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("suite")
     run.add_argument("--tier", default="smoke", choices=suite.TIERS)
     run.add_argument("--out", help=f"sweep folder (default {DEFAULT_RESULTS}/SUITE); reruns resume")
-    run.add_argument(
-        "--workers",
-        type=_positive,
-        default=None,
-        help="parallel runs or seed groups (default: CPUs; with --address, the cluster's CPUs)",
-    )
-    run.add_argument(
-        "--seed-batch",
-        type=_positive,
-        default=runner.SEED_BATCH,
-        metavar="K",
-        help="train runs that differ only in seed together, K at most (default "
-        f"{runner.SEED_BATCH}; 1: one run at a time)",
-    )
-    run.add_argument(
-        "--executor",
-        default="local",
-        choices=runner.EXECUTORS,
-        help="local: worker processes here; ray: one Ray task per seed group (pip install "
-        '-e ".[ray]")',
-    )
-    run.add_argument(
-        "--address",
-        help="with --executor ray: the Ray cluster to run on (default: a local Ray instance); "
-        "--out must be storage its nodes share",
-    )
-    run.add_argument(
-        "--rerun-stale",
-        action="store_true",
-        help="redo finished runs whose settings differ from the suite's (default: refuse)",
-    )
-    run.add_argument(
-        "--save-models",
-        action="store_true",
-        help="also save each run's trained models under RUN/models/ (large; nothing reads them)",
-    )
+    _run_options(run)
     run.set_defaults(func=_run)
+    nightly = sub.add_parser(
+        "nightly", help="run suites, report them and compare each against its reference"
+    )
+    nightly.add_argument("suites", nargs="+", metavar="SUITE")
+    nightly.add_argument("--tier", default="nightly", choices=suite.TIERS)
+    nightly.add_argument(
+        "--out", default=str(DEFAULT_RESULTS), help="sweeps go to OUT/SUITE-TIER (they resume)"
+    )
+    nightly.add_argument(
+        "--references",
+        default=str(Path("results") / "reference"),
+        help="references at REFERENCES/SUITE-TIER (default results/reference)",
+    )
+    nightly.add_argument("--alpha", type=float, default=0.01, help="one-sided level (0.01)")
+    _run_options(nightly)
+    nightly.set_defaults(func=_nightly)
     rep = sub.add_parser("report", help="tables and figures from finished runs")
     rep.add_argument("run_dir", nargs="+", help="sweep folders; several join one report")
     rep.add_argument("--out", help="where to write (default: the first RUN_DIR)")
@@ -156,6 +181,46 @@ def parser() -> argparse.ArgumentParser:
     cmp.add_argument("--out", help="where verdict.md and verdict.json go (default: CANDIDATE)")
     cmp.set_defaults(func=_compare)
     return p
+
+
+def _say_regressions(regressed: list) -> None:
+    for v in regressed:
+        print(
+            f"btbench: regression: {v.task} / {v.configuration} / {v.metric}: "
+            f"{v.reference:.4g} -> {v.candidate:.4g} ({v.test})",
+            file=sys.stderr,
+        )
+
+
+def _nightly(args: argparse.Namespace) -> int:
+    """Per suite: run (resuming), report, compare against its committed reference; the verdict
+    beside the report. 1 if a run failed or anything regressed."""
+    from btbench import compare
+
+    references = Path(args.references)
+    code = 0
+    for name in args.suites:
+        loaded = suite.load(name)
+        label = f"{suite.slug(loaded.name)}-{args.tier}"
+        reference = references / label
+        if not reference.is_dir() and (references / suite.slug(loaded.name)).is_dir():
+            reference = references / suite.slug(loaded.name)  # an exact suite's one reference
+        if not reference.is_dir():
+            raise BtbenchError(f"no reference for {loaded.name} at tier {args.tier}: {reference}")
+        out = Path(args.out) / label
+        code = max(code, _sweep(loaded, out, args))
+        report.write([out])
+        verdicts = compare.compare(reference, out, args.alpha)
+        meta = {"reference": str(reference), "candidate": str(out), "alpha": args.alpha}
+        md, _ = compare.write(verdicts, out, meta)
+        regressed = compare.regressions(verdicts)
+        _say_regressions(regressed)
+        print(
+            f"{loaded.name} [{args.tier}]: {len(regressed)} regression(s) in {len(verdicts)} "
+            f"verdicts against {reference} -> {md}"
+        )
+        code = max(code, 1 if regressed else 0)
+    return code
 
 
 def _compare(args: argparse.Namespace) -> int:
@@ -180,12 +245,7 @@ def _compare(args: argparse.Namespace) -> int:
     meta = {"reference": str(reference), "candidate": str(candidate), "alpha": args.alpha}
     md, js = compare.write(verdicts, Path(args.out or candidate), meta | {"min_effect": effects})
     print(compare.markdown(verdicts), end="")
-    for v in compare.regressions(verdicts):
-        print(
-            f"btbench: regression: {v.task} / {v.configuration} / {v.metric}: "
-            f"{v.reference:.4g} -> {v.candidate:.4g} ({v.test})",
-            file=sys.stderr,
-        )
+    _say_regressions(compare.regressions(verdicts))
     print(f"wrote {md} and {js}")
     return 1 if compare.regressions(verdicts) else 0
 
