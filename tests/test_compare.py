@@ -113,3 +113,44 @@ def test_a_bad_minimum_effect_is_one_clear_error(tmp_path, capsys, bad):
     ref = copy(PUSH, tmp_path / "ref")
     assert main(["compare", str(ref), str(ref), "--min-effect", bad]) == 2
     assert "--min-effect" in capsys.readouterr().err
+
+
+def test_nightly_on_gridrooms_against_the_committed_reference(tmp_path, capsys):
+    out = tmp_path / "nightly"
+    argv = ["nightly", "gridrooms", "--tier", "smoke", "--out", str(out), "--workers", "2"]
+    assert main([*argv, "--references", str(REFERENCES)]) == 0
+    said = capsys.readouterr().out
+    assert "gridrooms [smoke]: 0 regression(s) in 584 verdicts" in said
+    assert (out / "gridrooms-smoke" / "report.md").is_file()
+    assert "0 regression(s)" in (out / "gridrooms-smoke" / "verdict.md").read_text()
+
+
+TINY = """name = "tiny"
+tasks = ["pushbox"]
+seeds = [0, 1]
+[tiers.smoke]
+steps = 256
+n_envs = 4
+n_steps = 16
+checkpoints = 1
+eval_episodes = 20
+[[configuration]]
+method = "local"
+"""
+
+
+def test_nightly_on_a_learned_suite_against_its_smoke_reference(tmp_path, capsys):
+    """The reference made here by `btbench run` (same machine, same results); a suite without a
+    reference is one clear error."""
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY)
+    refs = tmp_path / "refs"
+    assert main(["run", str(path), "--out", str(refs / "tiny-smoke"), "--workers", "1"]) == 0
+    out = tmp_path / "nightly"
+    argv = ["nightly", str(path), "--tier", "smoke", "--out", str(out), "--workers", "1"]
+    assert main([*argv, "--references", str(refs)]) == 0
+    assert "tiny [smoke]: 0 regression(s) in 2 verdicts" in capsys.readouterr().out
+    verdict = json.loads((out / "tiny-smoke" / "verdict.json").read_text())
+    assert {v["verdict"] for v in verdict["verdicts"]} == {"no detectable change"}
+    assert main([*argv, "--references", str(tmp_path / "none")]) == 2
+    assert "no reference for tiny at tier smoke" in capsys.readouterr().err
