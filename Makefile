@@ -1,0 +1,34 @@
+# The two commands of the README, each doing its own set-up on a fresh machine: the environment
+# (VENV, default .venv) is made from pyproject.toml and constraints.txt when missing or older
+# than them. CI (.ci/run) and the nightly workflow call these targets.
+VENV ?= .venv
+PYTHON ?= python3
+BIN := $(VENV)/bin
+# Exact suites (compared at their one tier, smoke), then learned suites with a committed
+# results/reference/SUITE-TIER (none at the nightly tier yet: issue 22 commits them).
+EXACT_SUITES ?= gridrooms
+SUITES ?=
+TIER ?= nightly
+
+.PHONY: env run test lint nightly
+
+$(VENV)/.installed: pyproject.toml constraints.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet -e ".[dev,ray]" -c constraints.txt
+	touch $@
+
+env: $(VENV)/.installed
+
+run: env  # the main job on its small default: the exact grid rooms, about 20 s
+	$(BIN)/btbench run gridrooms && $(BIN)/btbench report results/runs/gridrooms
+
+lint: env
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: lint  # the default test run, about 9 min on 2 cores
+	$(BIN)/python -m pytest
+
+nightly: env  # run, report and compare each suite against results/reference/SUITE-TIER
+	$(BIN)/btbench nightly $(EXACT_SUITES) --tier smoke
+	$(if $(strip $(SUITES)),$(BIN)/btbench nightly $(SUITES) --tier $(TIER))
