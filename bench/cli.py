@@ -167,8 +167,12 @@ def parser() -> argparse.ArgumentParser:
     cmp = sub.add_parser(
         "compare", help="regression / improvement / no change of a candidate against a reference"
     )
-    cmp.add_argument("reference", help="the reference's sweep or results folder")
-    cmp.add_argument("candidate", help="the candidate's sweep or results folder")
+    cmp.add_argument(
+        "reference", help="the reference's sweep or results folder (or pytest-benchmark JSON)"
+    )
+    cmp.add_argument(
+        "candidate", help="the candidate's sweep or results folder (or pytest-benchmark JSON)"
+    )
     cmp.add_argument("--alpha", type=float, default=0.01, help="one-sided level (default 0.01)")
     cmp.add_argument(
         "--min-effect",
@@ -238,10 +242,16 @@ def _compare(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise BtbenchError(f"--min-effect {item!r}: {value!r} is not a number") from exc
     reference, candidate = Path(args.reference), Path(args.candidate)
-    for folder in (reference, candidate):
-        if not folder.is_dir():
-            raise BtbenchError(f"{str(folder)!r} is not a folder")
-    verdicts = compare.compare(reference, candidate, args.alpha, effects)
+    benchmarks = all(p.suffix == ".json" and p.is_file() for p in (reference, candidate))
+    for path in (reference, candidate):
+        if not benchmarks and not path.is_dir():
+            raise BtbenchError(f"{str(path)!r} is neither a results folder nor benchmark JSON")
+    if benchmarks:
+        verdicts = compare.compare_benchmarks(reference, candidate)
+    else:
+        verdicts = compare.compare(reference, candidate, args.alpha, effects)
+    if benchmarks and not args.out:
+        args.out = str(candidate.parent)
     meta = {"reference": str(reference), "candidate": str(candidate), "alpha": args.alpha}
     md, js = compare.write(verdicts, Path(args.out or candidate), meta | {"min_effect": effects})
     print(compare.markdown(verdicts), end="")

@@ -15,6 +15,12 @@ detectable change:
   regression.
 Each verdict says how many seeds and episodes it rests on. The exit status is 0 when nothing
 regressed, 1 when something did, 2 on bad input (nothing comparable, different tiers).
+
+Two pytest-benchmark JSON files (`--benchmark-json` of tests/benchmarks) compare as rates
+relative to the raw baseline measured in the same run, since absolute times differ between
+machines: in a benchmark's `extra_info` the rate whose name starts with "raw " is the baseline
+(names ending in "%" are not rates); every other rate's ratio to it is compared, and a ratio
+more than 10% worse than the reference's is a regression.
 """
 
 from __future__ import annotations
@@ -157,6 +163,53 @@ def _exact(ref, cand, tables) -> list[Verdict]:
     verdict = REGRESSION if not worst <= EXACT else SAME
     test = f"exact: largest change of a state's V_config {worst:.3g} (allowed {EXACT:g})"
     out.append(Verdict(*_label(ref), "state values", 0.0, worst, verdict, test))
+    return out
+
+
+RATE_TOLERANCE = 0.10  # a rate ratio this much worse than the reference's is a regression
+
+
+def compare_benchmarks(reference: Path, candidate: Path) -> list[Verdict]:
+    """Verdicts of the rates of two pytest-benchmark JSON files (module docstring)."""
+    ref, cand = _rates(reference), _rates(candidate)
+    out = []
+    for name in sorted(set(ref) & set(cand)):
+        for rate in sorted(set(ref[name]) & set(cand[name])):
+            a, b = ref[name][rate], cand[name][rate]
+            change = b / a - 1.0
+            verdict = (
+                REGRESSION
+                if change < -RATE_TOLERANCE
+                else IMPROVEMENT
+                if change > RATE_TOLERANCE
+                else SAME
+            )
+            test = f"ratio to the raw baseline of its own run, {change:+.1%} (allowed -10%)"
+            out.append(Verdict("benchmarks", name, rate, a, b, verdict, test))
+    if not out:
+        raise SpecError(f"nothing comparable: no benchmark rate of {str(candidate)!r} is in both")
+    return out
+
+
+def _rates(path: Path) -> dict[str, dict[str, float]]:
+    """Benchmark name -> rate name -> its ratio to the raw baseline of the same benchmark."""
+    try:
+        data = json.loads(Path(path).read_text())
+        benchmarks = data["benchmarks"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise SpecError(f"{str(path)!r} is not a pytest-benchmark JSON file ({exc})") from exc
+    out = {}
+    for bench in benchmarks:
+        info = {
+            k: float(v)
+            for k, v in (bench.get("extra_info") or {}).items()
+            if isinstance(v, int | float) and not k.endswith("%") and v > 0
+        }
+        raw = [k for k in info if k.startswith("raw ")]
+        if len(raw) == 1:
+            out[str(bench.get("name"))] = {
+                f"{k} / {raw[0]}": v / info[raw[0]] for k, v in info.items() if k != raw[0]
+            }
     return out
 
 

@@ -154,3 +154,23 @@ def test_nightly_on_a_learned_suite_against_its_smoke_reference(tmp_path, capsys
     assert {v["verdict"] for v in verdict["verdicts"]} == {"no detectable change"}
     assert main([*argv, "--references", str(tmp_path / "none")]) == 2
     assert "no reference for tiny at tier smoke" in capsys.readouterr().err
+
+
+def _benchmark_json(path: Path, raw: float, batched: float) -> Path:
+    extra = {"raw mj_step": raw, "batched x16": batched, "batched overhead %": 7.0}
+    path.write_text(json.dumps({"benchmarks": [{"name": "test_env", "extra_info": extra}]}))
+    return path
+
+
+def test_benchmark_rates_compare_as_ratios_to_the_raw_baseline_of_their_own_run(tmp_path, capsys):
+    ref = _benchmark_json(tmp_path / "ref.json", 1000.0, 500.0)
+    faster_machine = _benchmark_json(tmp_path / "same.json", 2000.0, 980.0)  # -2%: the same
+    assert main(["compare", str(ref), str(faster_machine)]) == 0
+    slower_code = _benchmark_json(tmp_path / "slow.json", 2000.0, 850.0)  # ratio -15%
+    assert main(["compare", str(ref), str(slower_code)]) == 1
+    err = capsys.readouterr().err
+    assert "regression: benchmarks / test_env / batched x16 / raw mj_step" in err
+    assert "-15.0%" in err
+    (tmp_path / "bad.json").write_text("{}")
+    assert main(["compare", str(ref), str(tmp_path / "bad.json")]) == 2
+    assert "not a pytest-benchmark JSON file" in capsys.readouterr().err
