@@ -149,6 +149,19 @@ class SACController:
         self.alive = np.ones(k, dtype=bool)
         self._cooperation: Cooperation | None = None
 
+    # A training snapshot (btbench.sb3.snapshot) keeps the filled rows of the replay rings only.
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_data"] = self._data[:, : int(self.size.max(initial=0))].clone()
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        filled = state.pop("_data")
+        k, rows, width = filled.shape
+        data = np.zeros((k, state["capacity"], width), dtype=np.float32)
+        data[:, :rows] = filled.numpy()
+        self.__dict__.update(state, _data=th.from_numpy(data))
+
     # -- acting and values
 
     def alpha(self) -> th.Tensor:
