@@ -45,3 +45,27 @@ def mpl(text: object) -> str:
     """Literal text in a matplotlib label or title: on one line, every `$` escaped (an even
     number of them would start mathtext)."""
     return line(text).replace("$", r"\$")
+
+
+# LaTeX's special characters in text mode, each as a command that prints it.
+_LATEX = {
+    "\\": r"\textbackslash{}",
+    "{": r"\{",
+    "}": r"\}",
+    "$": r"\$",
+    "&": r"\&",
+    "#": r"\#",
+    "^": r"\textasciicircum{}",
+    "_": r"\_",
+    "~": r"\textasciitilde{}",
+    "%": r"\%",
+    "<": r"\textless{}",
+    ">": r"\textgreater{}",
+    "|": r"\textbar{}",
+}
+
+
+def latex(text: object) -> str:
+    """Literal text in LaTeX (text mode): on one line, every special character printed as
+    itself (`pi_A & 50%` becomes `pi\\_A \\& 50\\%`), so a name can never become markup."""
+    return "".join(_LATEX.get(char, char) for char in line(text))

@@ -109,6 +109,14 @@ def test_markdown_escape_keeps_text_literal_and_on_one_line():
     assert escape.markdown("pi_D Move To (VF) + Push") == "pi_D Move To (VF) + Push"
 
 
+def test_latex_escape_prints_every_special_character_as_itself():
+    assert escape.latex("pi_A & 50%") == r"pi\_A \& 50\%"
+    assert escape.latex(r"\end{document}") == r"\textbackslash{}end\{document\}"
+    assert escape.latex("$x^2$ ~ #1") == r"\$x\textasciicircum{}2\$ \textasciitilde{} \#1"
+    assert escape.latex("a<b>c|d") == r"a\textless{}b\textgreater{}c\textbar{}d"
+    assert escape.latex("two\nlines") == "two lines"
+
+
 @pytest.mark.parametrize(
     ("cell", "safe"),
     [
