@@ -234,8 +234,8 @@ def _compare(args: argparse.Namespace) -> int:
     for item in args.min_effect:
         name, sep, value = item.rpartition("=")
         name = name.replace("_", " ")
-        if not sep or name not in compare.LEARNED:
-            known = list(compare.LEARNED)
+        if not sep or name not in [*compare.LEARNED, compare.VF]:
+            known = [*compare.LEARNED, compare.VF]
             raise BtbenchError(f"--min-effect {item!r}: expected METRIC=VALUE, METRIC in {known}")
         try:
             effects[name] = float(value)

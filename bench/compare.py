@@ -5,7 +5,8 @@ Runs are matched by their configuration's identity (the fingerprint without the 
 method, parameters, given controllers, algorithm, tier and budget), never by name alone. Per
 matched configuration and headline metric the verdict is one of regression, improvement, no
 detectable change:
-- learned tasks (success rate, accumulated reward): Delta = candidate - reference over the
+- learned tasks (success rate, accumulated reward, and the value-function distance to single
+  where both sides have probes or their per-layout summary): Delta = candidate - reference over the
   seeds both ran, from a paired hierarchical bootstrap (seeds, then episodes within seeds;
   btbench.metrics), which carries the noise of the reference's seeds and episodes. A regression
   is Delta below -min_effect with one-sided confidence 1 - alpha (the (1 - alpha) quantile of the
@@ -32,8 +33,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
-from btbench import report_input
+from btbench import registry, report_env, report_input
 from btbench.errors import SpecError
 from btbench.metrics import hierarchical_bootstrap
 from btbench.report import NEEDS, TABULAR_COLUMNS
@@ -42,6 +44,8 @@ from btbench.safe_write import write_text
 EXACT = 1e-9  # a tabular change beyond this is a regression
 # Learned headline metrics: column of the episodes table, and the default minimum effect.
 LEARNED = {"success rate": ("success", 0.05), "accumulated reward": ("accumulated_reward", 0.1)}
+VF = "VF distance to single"  # lower is better; minimum effect VF_EFFECT
+VF_EFFECT = 0.05
 REGRESSION, IMPROVEMENT, SAME = "regression", "improvement", "no detectable change"
 
 
@@ -68,7 +72,38 @@ def _groups(root: Path) -> tuple[dict[tuple[str, str], list[dict]], report_input
     groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for row in got.rows:
         groups[row["task"], row["configuration_fingerprint"]].append(row)
+    learned = pd.DataFrame([r for r in got.rows if r["_kind"] == "learned"])
+    for task, rows in learned.groupby("task") if not learned.empty else ():
+        _final_vf(str(task), rows.to_dict("records"), got)
     return groups, got
+
+
+def _final_vf(task: str, rows: list[dict], got: report_input.Collected) -> None:
+    """Each row's value-function distance to single per probe layout at its last checkpoint
+    (`_vf`), from its probes or its stored `vf_distance`, where it has either."""
+    for row in rows:
+        tables = got.tables[row["_run_dir"]]
+        for name in ("probes", "vf_distance"):
+            found = report_input.read_optional(row["_run_dir"], name, report_env.TABLES[name])
+            if found is not None:
+                tables[name] = found
+    runs = [
+        report_env.Run(
+            configuration=row["configuration"],
+            method=row["method"],
+            given=tuple(g for g in row["given"].split(",") if g),
+            seed=int(row["seed"]),
+            tables=got.tables[row["_run_dir"]],
+            algorithm=row["algorithm"],
+            tier=row["tier"],
+        )
+        for row in rows
+    ]
+    by_dir = {row["_run_dir"]: row for row in got.rows}
+    for i, table in report_env.layout_tables(runs, registry.task(task).probe_layouts).items():
+        if not table.empty:
+            last = table[table["step"] == table["step"].max()].sort_values("layout")
+            by_dir[rows[i]["_run_dir"]]["_vf"] = last["distance"].to_numpy(float)
 
 
 def compare(
@@ -81,7 +116,8 @@ def compare(
     differ."""
     if not 0.0 < alpha < 0.5:
         raise SpecError(f"--alpha must be in (0, 0.5), got {alpha}")
-    effects = {name: effect for name, (_, effect) in LEARNED.items()} | (min_effect or {})
+    effects = {name: effect for name, (_, effect) in LEARNED.items()} | {VF: VF_EFFECT}
+    effects |= min_effect or {}
     ref, ref_got = _groups(reference)
     cand, cand_got = _groups(candidate)
     tiers = {r["tier"] for rows in ref.values() for r in rows}
@@ -139,7 +175,26 @@ def _learned(ref, cand, tables, alpha, effects) -> list[Verdict]:
         )
         means = [float(np.mean([v.mean() for v in side])) for side in sides]
         out.append(Verdict(*_label(ref), metric, means[0], means[1], verdict, test))
+    if all("_vf" in row for row in ref + cand):
+        out.append(_vf_verdict(ref, cand, seeds, alpha, effects[VF]))
     return out
+
+
+def _vf_verdict(ref, cand, seeds, alpha: float, threshold: float) -> Verdict:
+    """The VF distance to single (lower is better): a regression when it grew by more than
+    the minimum effect with one-sided confidence 1 - alpha (seeds, then probe layouts)."""
+    sides = [[row["_vf"] for row in rows] for rows in (ref, cand)]
+    delta = hierarchical_bootstrap(*sides)
+    low, high = np.quantile(delta, [alpha, 1.0 - alpha])
+    verdict = REGRESSION if low > threshold else IMPROVEMENT if high < -threshold else SAME
+    test = (
+        f"paired hierarchical bootstrap (seeds, then probe layouts), Delta "
+        f"{float(delta.mean()):+.4g}, one-sided {1 - alpha:.0%} bounds [{low:+.4g}, "
+        f"{high:+.4g}] against the minimum effect {threshold:g} (lower is better); "
+        f"{len(seeds)} seeds {seeds}, {len(sides[0][0])} layouts"
+    )
+    means = [float(np.mean([v.mean() for v in side])) for side in sides]
+    return Verdict(*_label(ref), VF, means[0], means[1], verdict, test)
 
 
 def _exact(ref, cand, tables) -> list[Verdict]:

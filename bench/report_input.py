@@ -328,6 +328,15 @@ def _config(manifest: dict[str, Any]) -> dict[str, Any]:
     return config
 
 
+def read_optional(folder: Path, name: str, columns: dict[str, str]) -> pd.DataFrame | None:
+    """A table that a run may lack (`name`.parquet in a run folder `collect` accepted), checked
+    as a needed one; None if it is absent or unreadable."""
+    try:
+        return _read_table(Path(folder), name, columns)
+    except _Unreadable:
+        return None
+
+
 def _read_table(folder: Path, name: str, columns: dict[str, str]) -> pd.DataFrame:
     path = folder / f"{name}.parquet"
     if not os.path.lexists(path):

@@ -39,9 +39,10 @@ def test_a_reference_against_itself_has_no_regression(tmp_path, capsys):
     ref = copy(PUSH, tmp_path / "ref")
     code, out, _, verdict = compare(tmp_path, capsys, ref, ref)
     assert code == 0
-    assert len(verdict["verdicts"]) == 8 * 2  # configurations x (success rate, reward)
+    # 8 configurations x (success rate, reward), and the VF distance of the 7 that are not single
+    assert len(verdict["verdicts"]) == 8 * 2 + 7
     assert {v["verdict"] for v in verdict["verdicts"]} == {"no detectable change"}
-    assert "0 regression(s) in 16 verdicts" in out
+    assert "0 regression(s) in 23 verdicts" in out
 
 
 def test_successes_lowered_by_10_points_in_one_configuration_are_a_regression(tmp_path, capsys):
@@ -63,6 +64,22 @@ def test_successes_lowered_by_10_points_in_one_configuration_are_a_regression(tm
     ]
     assert "regression: metaworld-push / Local + Degraded / success rate" in err
     assert "3 seeds [0, 1, 2], episodes 1500 vs 1500" in regressions[0]["test"]
+
+
+def test_value_estimates_moved_away_from_singles_are_a_vf_regression(tmp_path, capsys):
+    ref, cand = copy(PUSH, tmp_path / "ref"), copy(PUSH, tmp_path / "cand")
+    for path in sorted((cand / PUSH.name / "VF_SAC").glob("seed-*/probes.parquet")):
+        path.chmod(0o644)
+        probes = pd.read_parquet(path)
+        probes["values"] = [np.asarray(v) + 0.5 for v in probes["values"]]
+        probes.to_parquet(path, index=False)
+    code, _, _, verdict = compare(tmp_path, capsys, ref, cand)
+    assert code == 1
+    regressions = [v for v in verdict["verdicts"] if v["verdict"] == "regression"]
+    assert [(v["configuration"], v["metric"]) for v in regressions] == [
+        ("VF (SAC)", "VF distance to single")
+    ]
+    assert "20 layouts" in regressions[0]["test"]
 
 
 def test_seed_noise_alone_is_no_regression(tmp_path, capsys):
