@@ -1,9 +1,11 @@
 """The `pointmaze` family (issue 23 item 2): multi-room PointMaze tasks whose regions are rooms."""
 
+import pickle
 import subprocess
 import sys
 from pathlib import Path
 
+import cloudpickle
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -156,3 +158,32 @@ def test_the_smoke_tier_of_the_pointmaze_suite_end_to_end(tmp_path):
     rows = [line for line in text.splitlines() if line.startswith("| ")]
     again = (copy / "report.md").read_text().splitlines()
     assert rows == [line for line in again if line.startswith("| ")]
+
+
+@pytest.mark.parametrize("name", ["rooms", "fig1-mix"])
+def test_a_pickled_batch_steps_on_bitwise(name):
+    """What a training snapshot keeps of the core (btbench.sb3.snapshot): MuJoCo's integration
+    state, targets, step counts and random streams; small, and the copy goes on as the original."""
+    task = registry.task(f"pointmaze:{name}")
+    core = task.make_batch(6)
+    core.reset(np.arange(6), list(range(6)))
+    rng = np.random.default_rng(0)
+
+    def step(batches, actions):
+        out = [b.step(actions) for b in batches]
+        done = np.flatnonzero(out[0][2] | out[0][3])
+        for b in batches:
+            b.reset(done)
+        return out
+
+    for _ in range(40):
+        step([core], rng.uniform(-1, 1, (6, 2)).astype(np.float32))
+    data = cloudpickle.dumps(core)
+    assert core.resumable and len(data) < 100_000
+    twin = pickle.loads(data)
+    for _ in range(200):
+        a, b = step([core, twin], rng.uniform(-1, 1, (6, 2)).astype(np.float32))
+        for x, y in zip(a[:4], b[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+        for key in a[4]:
+            np.testing.assert_array_equal(a[4][key], b[4][key])

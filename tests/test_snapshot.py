@@ -49,8 +49,8 @@ class Killed(Exception):
     """Stands for the SIGKILL of a run in mid-training."""
 
 
-def run(method, budget, algorithm="ppo", given=(), snapshots=None, seeds=(3, 5)):
-    task = registry.task("pushbox-v1")
+def run(method, budget, algorithm="ppo", given=(), snapshots=None, seeds=(3, 5), task="pushbox-v1"):
+    task = registry.task(task)
     rules = registry.method_class(method)()
     budget = Budget.from_dict(budget)
     return train_group(task, rules, given, budget, list(seeds), False, algorithm, snapshots)
@@ -70,41 +70,42 @@ def kill_after(monkeypatch, chunks: int) -> None:
     monkeypatch.setattr(stream_module.SharedStream, "collect", dying)
 
 
-def assert_identical(a, b) -> None:
+def assert_identical(a, b, task="pushbox-v1") -> None:
     for name in ("curves", "episodes"):
         assert len(getattr(a, name)) > 0
         pd.testing.assert_frame_equal(getattr(a, name), getattr(b, name), check_exact=True)
     assert a.env_steps == b.env_steps
     for x, y in zip(a.probes["values"], b.probes["values"], strict=True):
         np.testing.assert_array_equal(x, y)
-    probe = registry.task("pushbox-v1").probe_observations()[:64]
+    probe = registry.task(task).probe_observations()[:64]
     for region in a.controllers:
         acts = [t.controllers[region].act(probe, deterministic=True)[0] for t in (a, b)]
         np.testing.assert_array_equal(*acts)
 
 
 @pytest.mark.parametrize(
-    ("method", "budget", "algorithm", "given", "kill"),
+    ("method", "budget", "algorithm", "given", "kill", "task"),
     [
-        ("local", PPO, "ppo", (), 5),
-        ("vf-chained", PPO, "ppo", ("push-manual",), 7),  # in its second stage (chunks 6-8)
-        ("cooperative-critic", SAC, "sac", (), 6),
+        ("local", PPO, "ppo", (), 5, "pushbox-v1"),
+        ("vf-chained", PPO, "ppo", ("push-manual",), 7, "pushbox-v1"),  # its second stage
+        ("cooperative-critic", SAC, "sac", (), 6, "pushbox-v1"),
+        ("cooperative-critic", SAC, "sac", (), 6, "pointmaze:fig1-a"),
     ],
 )
 def test_a_killed_group_resumes_bitwise(
-    tmp_path, monkeypatch, method, budget, algorithm, given, kill
+    tmp_path, monkeypatch, method, budget, algorithm, given, kill, task
 ):
-    uninterrupted = run(method, budget, algorithm, given)
+    uninterrupted = run(method, budget, algorithm, given, task=task)
     snapshots = Snapshots(tmp_path / "group.pkl", "key", every_seconds=0.0)
     with monkeypatch.context() as patch:
         kill_after(patch, kill)
         with pytest.raises(Killed):
-            run(method, budget, algorithm, given, snapshots)
+            run(method, budget, algorithm, given, snapshots, task=task)
     assert snapshots.path.exists()
-    resumed = run(method, budget, algorithm, given, Snapshots(snapshots.path, "key"))
+    resumed = run(method, budget, algorithm, given, Snapshots(snapshots.path, "key"), task=task)
     for a, b in zip(resumed, uninterrupted, strict=True):
         assert a.resumed == [(kill - 1) * budget["n_envs"] * budget["n_steps"]]
-        assert_identical(a, b)
+        assert_identical(a, b, task)
 
 
 def test_a_snapshot_of_other_settings_or_not_signed_here_is_not_loaded(tmp_path, capsys):

@@ -38,6 +38,7 @@ SUCCESS_RADIUS = 0.45  # m: PointMaze's success distance
 TOP_SPEED = 5.0  # m/s: PointEnv clips the velocity here
 POSITION_NOISE = 0.25  # cells: PointMaze's uniform noise on start and target positions
 OBS_DIM = 7
+_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 STEP_COST = -0.001  # Table I's per-step reward (as push-box)
 PROGRESS_PER_METRE = 0.1  # a region's progress reward per metre closer to its exit
 
@@ -333,8 +334,37 @@ class PointMazeBatch(EnvListBatch):
     reset with seed k plays exactly the episode of `PointMazeRoomsEnv.reset(seed=k)`."""
 
     def __init__(self, n: int, config: PointMazeConfig) -> None:
+        self.config = config
         first = PointMazeRoomsEnv(config)
         super().__init__([first] + [_twin(first) for _ in range(n - 1)])
+
+    # A training snapshot (btbench.sb3.snapshot) pickles the batch: each slot's MuJoCo state
+    # (mjSTATE_INTEGRATION: what makes the next steps bitwise, the solver's warm start
+    # included), target, step count and random stream; the envs are built again around them.
+    resumable = True
+    _SLOT = ("goal", "target", "steps", "_rng")
+
+    def __getstate__(self) -> dict:
+        slots = []
+        for env in self.envs:
+            point = env.raw.point_env
+            physics = np.empty(mujoco.mj_stateSize(point.model, _STATE))
+            mujoco.mj_getState(point.model, point.data, physics, _STATE)
+            slots.append({"physics": physics} | {k: getattr(env, k) for k in self._SLOT})
+        kept = {"n": self.n, "config": self.config, "_obs": self._obs, "_ended": self._ended}
+        return kept | {"slots": slots}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["n"], state["config"])
+        for env, slot in zip(self.envs, state["slots"], strict=True):
+            point = env.raw.point_env
+            mujoco.mj_setState(point.model, point.data, slot.pop("physics"), _STATE)
+            mujoco.mj_forward(point.model, point.data)
+            for k, v in slot.items():
+                setattr(env, k, v)
+            if env.target:
+                env.raw.goal = env.goal.copy()
+        self._obs, self._ended = state["_obs"], state["_ended"]
 
     def step(self, actions: np.ndarray):
         """info: `is_success`, `failure` and the region rewards' progress terms (`progress`:
