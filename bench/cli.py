@@ -11,6 +11,7 @@ from pathlib import Path
 from btbench import registry, report, runner, suite
 from btbench.errors import BtbenchError
 from btbench.method import describe_params
+from btbench.storage import complete_runs
 
 DEFAULT_RESULTS = Path("results") / "runs"
 
@@ -147,7 +148,12 @@ def parser() -> argparse.ArgumentParser:
     nightly = sub.add_parser(
         "nightly", help="run suites, report them and compare each against its reference"
     )
-    nightly.add_argument("suites", nargs="+", metavar="SUITE")
+    nightly.add_argument(
+        "suites",
+        nargs="*",
+        metavar="SUITE",
+        help="suites to run (default: the built-in ones with a reference at the tier)",
+    )
     nightly.add_argument("--tier", default="nightly", choices=suite.TIERS)
     nightly.add_argument(
         "--out", default=str(DEFAULT_RESULTS), help="sweeps go to OUT/SUITE-TIER (they resume)"
@@ -202,15 +208,31 @@ def _nightly(args: argparse.Namespace) -> int:
     from btbench import compare
 
     references = Path(args.references)
-    code = 0
-    for name in args.suites:
+    names = args.suites or [
+        name
+        for name in suite.builtin_suites()
+        if complete_runs(references / f"{suite.slug(name)}-{args.tier}")
+    ]
+    if not names:
+        raise BtbenchError(
+            f"no built-in suite has a reference with run folders at tier {args.tier} in "
+            f"{references}"
+        )
+    planned = []
+    for name in names:  # every reference checked before anything runs
         loaded = suite.load(name)
         label = f"{suite.slug(loaded.name)}-{args.tier}"
         reference = references / label
-        if not reference.is_dir() and (references / suite.slug(loaded.name)).is_dir():
+        if not complete_runs(reference) and complete_runs(references / suite.slug(loaded.name)):
             reference = references / suite.slug(loaded.name)  # an exact suite's one reference
-        if not reference.is_dir():
-            raise BtbenchError(f"no reference for {loaded.name} at tier {args.tier}: {reference}")
+        if not complete_runs(reference):
+            raise BtbenchError(
+                f"no reference for {loaded.name} at tier {args.tier}: no finished run folders "
+                f"in {reference}"
+            )
+        planned.append((loaded, label, reference))
+    code = 0
+    for loaded, label, reference in planned:
         out = Path(args.out) / label
         code = max(code, _sweep(loaded, out, args))
         report.write([out])

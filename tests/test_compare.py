@@ -171,6 +171,11 @@ def test_nightly_on_a_learned_suite_against_its_smoke_reference(tmp_path, capsys
     assert {v["verdict"] for v in verdict["verdicts"]} == {"no detectable change"}
     assert main([*argv, "--references", str(tmp_path / "none")]) == 2
     assert "no reference for tiny at tier smoke" in capsys.readouterr().err
+    (tmp_path / "reports" / "tiny-smoke").mkdir(parents=True)  # a report without run folders
+    assert main([*argv, "--references", str(tmp_path / "reports")]) == 2
+    assert "no finished run folders" in capsys.readouterr().err
+    assert main(["nightly", "--tier", "paper", "--references", str(tmp_path / "none")]) == 2
+    assert "no built-in suite has a reference with run folders" in capsys.readouterr().err
 
 
 def _benchmark_json(path: Path, raw: float, batched: float) -> Path:
