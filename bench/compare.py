@@ -38,7 +38,7 @@ import pandas as pd
 from btbench import registry, report_env, report_input
 from btbench.errors import SpecError
 from btbench.metrics import hierarchical_bootstrap
-from btbench.report import NEEDS, TABULAR_COLUMNS
+from btbench.report import NEEDS, TABULAR_COLUMNS, env_runs
 from btbench.safe_write import write_text
 
 EXACT = 1e-9  # a tabular change beyond this is a regression
@@ -87,18 +87,7 @@ def _final_vf(task: str, rows: list[dict], got: report_input.Collected) -> None:
             found = report_input.read_optional(row["_run_dir"], name, report_env.TABLES[name])
             if found is not None:
                 tables[name] = found
-    runs = [
-        report_env.Run(
-            configuration=row["configuration"],
-            method=row["method"],
-            given=tuple(g for g in row["given"].split(",") if g),
-            seed=int(row["seed"]),
-            tables=got.tables[row["_run_dir"]],
-            algorithm=row["algorithm"],
-            tier=row["tier"],
-        )
-        for row in rows
-    ]
+    runs = env_runs(pd.DataFrame(rows), got)
     by_dir = {row["_run_dir"]: row for row in got.rows}
     for i, table in report_env.layout_tables(runs, registry.task(task).probe_layouts).items():
         if not table.empty:
@@ -162,39 +151,39 @@ def _learned(ref, cand, tables, alpha, effects) -> list[Verdict]:
             [tables[i][row["_run_dir"]]["episodes"][column].to_numpy(float) for row in rows]
             for i, rows in enumerate((ref, cand))
         ]
-        threshold = effects[metric]
-        delta = hierarchical_bootstrap(*sides)
-        low, high = np.quantile(delta, [alpha, 1.0 - alpha])
-        verdict = REGRESSION if high < -threshold else IMPROVEMENT if low > threshold else SAME
         episodes = [sum(len(v) for v in side) for side in sides]
-        test = (
-            f"paired hierarchical bootstrap (seeds, then episodes), Delta "
-            f"{float(delta.mean()):+.4g}, one-sided {1 - alpha:.0%} bounds [{low:+.4g}, "
-            f"{high:+.4g}] against the minimum effect {threshold:g}; {len(seeds)} seeds "
-            f"{seeds}, episodes {episodes[0]} vs {episodes[1]}"
-        )
-        means = [float(np.mean([v.mean() for v in side])) for side in sides]
-        out.append(Verdict(*_label(ref), metric, means[0], means[1], verdict, test))
+        what = f"episodes {episodes[0]} vs {episodes[1]}"
+        out.append(_verdict(ref, metric, sides, seeds, alpha, effects[metric], "episodes", what))
     if all("_vf" in row for row in ref + cand):
-        out.append(_vf_verdict(ref, cand, seeds, alpha, effects[VF]))
+        sides = [[row["_vf"] for row in rows] for rows in (ref, cand)]
+        what = f"{len(sides[0][0])} layouts (lower is better)"
+        out.append(_verdict(ref, VF, sides, seeds, alpha, effects[VF], "probe layouts", what))
     return out
 
 
-def _vf_verdict(ref, cand, seeds, alpha: float, threshold: float) -> Verdict:
-    """The VF distance to single (lower is better): a regression when it grew by more than
-    the minimum effect with one-sided confidence 1 - alpha (seeds, then probe layouts)."""
-    sides = [[row["_vf"] for row in rows] for rows in (ref, cand)]
+def _verdict(ref, metric, sides, seeds, alpha, threshold, inner: str, what: str) -> Verdict:
+    """Regression / improvement / no change of one metric from the paired hierarchical
+    bootstrap of `sides` (per-seed arrays of `inner` outcomes); for the VF distance lower is
+    better, so a regression is a rise."""
     delta = hierarchical_bootstrap(*sides)
     low, high = np.quantile(delta, [alpha, 1.0 - alpha])
-    verdict = REGRESSION if low > threshold else IMPROVEMENT if high < -threshold else SAME
+    worse, better = (
+        (low > threshold, high < -threshold)
+        if metric == VF
+        else (
+            high < -threshold,
+            low > threshold,
+        )
+    )
+    verdict = REGRESSION if worse else IMPROVEMENT if better else SAME
     test = (
-        f"paired hierarchical bootstrap (seeds, then probe layouts), Delta "
+        f"paired hierarchical bootstrap (seeds, then {inner}), Delta "
         f"{float(delta.mean()):+.4g}, one-sided {1 - alpha:.0%} bounds [{low:+.4g}, "
-        f"{high:+.4g}] against the minimum effect {threshold:g} (lower is better); "
-        f"{len(seeds)} seeds {seeds}, {len(sides[0][0])} layouts"
+        f"{high:+.4g}] against the minimum effect {threshold:g}; {len(seeds)} seeds "
+        f"{seeds}, {what}"
     )
     means = [float(np.mean([v.mean() for v in side])) for side in sides]
-    return Verdict(*_label(ref), VF, means[0], means[1], verdict, test)
+    return Verdict(*_label(ref), metric, means[0], means[1], verdict, test)
 
 
 def _exact(ref, cand, tables) -> list[Verdict]:

@@ -214,7 +214,7 @@ def vf_distance_tables(sweep: Path) -> dict[Path, pd.DataFrame]:
     if table.empty:
         return out
     for task, rows in table[table["_kind"] == "learned"].groupby("task", sort=True):
-        runs = _runs(rows, got)
+        runs = env_runs(rows, got)
         layouts = registry.task(str(task)).probe_layouts
         found = report_env.layout_tables(runs, layouts)
         empty = pd.DataFrame({"step": [], "layout": [], "distance": []})
@@ -224,7 +224,8 @@ def vf_distance_tables(sweep: Path) -> dict[Path, pd.DataFrame]:
     return out
 
 
-def _runs(rows: pd.DataFrame, got: Collected) -> list[report_env.Run]:
+def env_runs(rows: pd.DataFrame, got: Collected) -> list[report_env.Run]:
+    """The learned runs of `rows` (collected report rows) as the report's Run records."""
     return [
         report_env.Run(
             configuration=row["configuration"],
@@ -243,7 +244,7 @@ def _runs(rows: pd.DataFrame, got: Collected) -> list[report_env.Run]:
 def _env_section(
     task: str, rows: pd.DataFrame, got: Collected, figures: Path
 ) -> tuple[list[str], list[Path]]:
-    runs = _runs(rows, got)
+    runs = env_runs(rows, got)
     loaded = registry.task(task)
     named = [tuple(p) for sweep in got.sweeps for p in sweep.get("contrasts", [])]
     calibration = {s for sweep in got.sweeps for s in _calibration_seeds(sweep)}
