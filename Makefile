@@ -10,7 +10,7 @@ EXACT_SUITES ?= gridrooms
 SUITES ?=
 TIER ?= nightly
 
-.PHONY: env run test lint nightly
+.PHONY: env run test lint nightly paper tex
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -32,3 +32,9 @@ test: lint  # the default test run, about 9 min on 2 cores
 nightly: env  # run, report and compare each suite against results/reference/SUITE-TIER
 	$(BIN)/btbench nightly $(EXACT_SUITES) --tier smoke
 	$(if $(strip $(SUITES)),$(BIN)/btbench nightly $(SUITES) --tier $(TIER))
+
+paper: env  # paper/ from the committed references; main.pdf too where latexmk is installed
+	$(BIN)/btbench paper --out paper $(if $(shell command -v latexmk),--pdf)
+
+tex:  # the TeX packages the paper's build test needs (Debian; run as root)
+	apt-get install -y --no-install-recommends $$(cat .ci/tex-packages)

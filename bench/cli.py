@@ -1,4 +1,4 @@
-"""The `btbench` command: list, run, nightly, report, compare."""
+"""The `btbench` command: list, run, nightly, report, compare, paper."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from btbench import registry, report, runner, suite
+from btbench import paper, registry, report, runner, suite
 from btbench.errors import BtbenchError
 from btbench.method import describe_params
 from btbench.storage import complete_runs
@@ -190,7 +190,26 @@ def parser() -> argparse.ArgumentParser:
     )
     cmp.add_argument("--out", help="where verdict.md and verdict.json go (default: CANDIDATE)")
     cmp.set_defaults(func=_compare)
+    pap = sub.add_parser("paper", help="the reproduction report (LaTeX) from stored results")
+    pap.add_argument(
+        "result_dir",
+        nargs="*",
+        metavar="RESULT_DIR",
+        help=f"results folders (default: those under {paper.DEFAULT_REFERENCES} with run folders)",
+    )
+    pap.add_argument("--out", default="paper", help="where main.tex, tables/, figures/ go")
+    pap.add_argument("--pdf", action="store_true", help="also build main.pdf with latexmk")
+    pap.set_defaults(func=_paper)
     return p
+
+
+def _paper(args: argparse.Namespace) -> int:
+    made = paper.write([Path(d) for d in args.result_dir] or None, Path(args.out))
+    print(f"wrote {made.main}, {len(made.tables)} tables and {len(made.figures)} figures")
+    if args.pdf:
+        built = paper.build_pdf(made.main)
+        print(f"wrote {built.pdf} ({built.pages} pages)")
+    return 0
 
 
 def _say_regressions(regressed: list) -> None:

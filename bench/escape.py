@@ -65,7 +65,35 @@ _LATEX = {
 }
 
 
+# Symbols our own texts and numbers use, as the commands pdflatex prints them with.
+_LATEX_SYMBOLS = {
+    "±": r"$\pm$",
+    "×": r"$\times$",
+    "−": r"$-$",
+    "→": r"$\rightarrow$",
+    "≤": r"$\leq$",
+    "≥": r"$\geq$",
+    "–": "--",
+    "—": "---",
+    "’": "'",
+    "µ": r"$\mu$",
+}
+
+
 def latex(text: object) -> str:
     """Literal text in LaTeX (text mode): on one line, every special character printed as
-    itself (`pi_A & 50%` becomes `pi\\_A \\& 50\\%`), so a name can never become markup."""
-    return "".join(_LATEX.get(char, char) for char in line(text))
+    itself (`pi_A & 50%` becomes `pi\\_A \\& 50\\%`), so a name can never become markup. Accented
+    Latin letters stay (pdflatex's UTF-8 input prints them), a few symbols become their
+    commands, and any other non-ASCII character is written as its code point (U+XXXX), which
+    pdflatex cannot fail on."""
+    out = []
+    for char in line(text):
+        if char in _LATEX:
+            out.append(_LATEX[char])
+        elif char in _LATEX_SYMBOLS:
+            out.append(_LATEX_SYMBOLS[char])
+        elif char.isascii() or ("\u00c0" <= char <= "\u017f" and char not in "×÷"):
+            out.append(char)
+        else:
+            out.append(f"U+{ord(char):04X}")
+    return "".join(out)

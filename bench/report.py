@@ -53,7 +53,7 @@ class Report:
     table: pd.DataFrame
 
 
-def _fmt(value: object) -> str:
+def fmt(value: object) -> str:
     if isinstance(value, float):
         if value != value:
             return "nan"
@@ -67,7 +67,7 @@ def markdown_table(frame: pd.DataFrame, columns: list[tuple[str, str]]) -> str:
     headers = ["configuration"] + [h for _, h in columns]
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for _, row in frame.iterrows():
-        cells = [escape.markdown(row["configuration"])] + [_fmt(row[c]) for c, _ in columns]
+        cells = [escape.markdown(row["configuration"])] + [fmt(row[c]) for c, _ in columns]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -83,7 +83,7 @@ def write(roots: Path | list[Path], out: Path | None = None) -> Report:
     got = report_input.collect(roots, NEEDS)
     if not got.rows:
         raise SpecError(_nothing_reported(roots, got.skipped))
-    table = _ordered(pd.DataFrame(got.rows), got.sweeps)
+    table = ordered(pd.DataFrame(got.rows), got.sweeps)
     out = Path(out or roots[0])
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -141,7 +141,7 @@ def _sections(
     return sections, figures, table, skipped
 
 
-def _ordered(table: pd.DataFrame, sweeps: list[dict]) -> pd.DataFrame:
+def ordered(table: pd.DataFrame, sweeps: list[dict]) -> pd.DataFrame:
     """Tasks by name, configurations in the order the sweeps list them, then seeds."""
     order = [name for sweep in sweeps for name in sweep.get("configurations", [])]
     rank = {name: i for i, name in reversed(list(enumerate(order)))}
@@ -247,7 +247,7 @@ def _env_section(
     runs = env_runs(rows, got)
     loaded = registry.task(task)
     named = [tuple(p) for sweep in got.sweeps for p in sweep.get("contrasts", [])]
-    calibration = {s for sweep in got.sweeps for s in _calibration_seeds(sweep)}
+    calibration = {s for sweep in got.sweeps for s in calibration_seeds(sweep)}
     lines, drawn = report_env.section(
         task,
         runs,
@@ -268,7 +268,7 @@ def _env_section(
     return lines + [""], drawn
 
 
-def _calibration_seeds(sweep: dict) -> list[int]:
+def calibration_seeds(sweep: dict) -> list[int]:
     """The sweep's calibration seeds; for a sweep written before they were recorded, those of
     the built-in suite of its name (none for another suite)."""
     if "calibration_seeds" in sweep:
@@ -290,9 +290,9 @@ def _best_sweep_points(rows: pd.DataFrame) -> list[str]:
         lines.append(
             f"{escape.markdown(method)}: best of {swept['configuration'].nunique()} points is "
             f"{escape.markdown(best['configuration'])} with expected return "
-            f"{_fmt(best['expected_return'])}, "
-            f"{_fmt(best['optimal_return'] - best['expected_return'])} below the optimum "
-            f"(max over states of V* - V_pi: {_fmt(best['suboptimality_max'])})."
+            f"{fmt(best['expected_return'])}, "
+            f"{fmt(best['optimal_return'] - best['expected_return'])} below the optimum "
+            f"(max over states of V* - V_pi: {fmt(best['suboptimality_max'])})."
         )
     return lines + ([""] if lines else [])
 

@@ -128,6 +128,198 @@ def distances(runs: list[Run], layouts: int) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["configuration", "seed", "step", "mean", "low", "high"])
 
 
+@dataclass(frozen=True)
+class Estimate:
+    """What one cell of a results table shows: a mean with its 95% interval (`low`, `high`)
+    or with its spread (`std`)."""
+
+    mean: float
+    low: float | None = None
+    high: float | None = None
+    std: float | None = None
+
+
+@dataclass(frozen=True)
+class TableRow:
+    """One configuration's row of a task's Table II (None: the cell is n/a)."""
+
+    configuration: str
+    success: Estimate  # % per seed: mean over seeds, bootstrap CI across seeds
+    iqm_success: float
+    reward: Estimate | None  # mean ± std over all evaluation episodes of all seeds
+    success_duration: Estimate | None  # in the paper's steps
+    failure_duration: Estimate | None
+    vf_distance: Estimate | None  # final, per seed: mean over seeds with a CI
+    better_exit: Estimate | None  # % of the episodes that left the pen, mean over seeds
+    seeds: int
+    published: dict | None  # the paper's row under this configuration (its strings)
+
+
+@dataclass(frozen=True)
+class EtaGroup:
+    """Cooperative-critic's points against eta for one algorithm and tier, with the mean of
+    local and vf-chained of the same algorithm and tier (per metric) as reference levels."""
+
+    algorithm: str
+    tier: str
+    label: str  # ", tier T" where several tiers are shown, else ""
+    points: list[tuple[float, dict[str, np.ndarray]]]  # (eta, metric -> per-seed values)
+    levels: dict[str, dict[str, float]]  # method -> metric -> mean over seeds
+
+
+@dataclass(frozen=True)
+class EnvResults:
+    """Everything a report or the paper shows of a learned task, computed once."""
+
+    task: str
+    runs: list[Run]
+    configs: list[str]
+    rows: list[TableRow]
+    exits: bool  # whether the task records the exit choice (pushbox-gates)
+    vf: pd.DataFrame  # distances(): configuration, seed, step, mean, low, high
+    contrasts: list[contrasts.Row]
+    eta: list[EtaGroup]
+    step_scale: float  # the paper's steps per decision of the task
+
+
+def env_results(
+    task: str,
+    runs: list[Run],
+    layouts: int,
+    paper: dict | None = None,
+    rules: tuple[str, ...] = (),
+    named: list[tuple[str, str]] | None = None,
+    step_scale: float = 1.0,
+) -> EnvResults:
+    """The task's tables (rows of Table II, contrasts, eta points) from its runs."""
+    configs = list(dict.fromkeys(r.configuration for r in runs))
+    vf = distances(runs, layouts)
+    exits = all({"exit", "better_exit"} <= set(r.table("episodes").columns) for r in runs)
+    return EnvResults(
+        task=task,
+        runs=runs,
+        configs=configs,
+        rows=table_rows(runs, configs, vf, paper or {}, exits, step_scale),
+        exits=exits,
+        vf=vf,
+        contrasts=contrasts.rows(_contrast_configs(runs), rules, named or []),
+        eta=eta_groups(runs),
+        step_scale=step_scale,
+    )
+
+
+def table_rows(
+    runs: list[Run],
+    configs: list[str],
+    vf: pd.DataFrame,
+    paper: dict,
+    exits: bool,
+    step_scale: float,
+) -> list[TableRow]:
+    """Table II's row per configuration; the published row under each configuration whose
+    name starts with a key of `paper`."""
+    final_vf = vf.sort_values("step").groupby(["configuration", "seed"]).last().reset_index()
+    out = []
+    for config in configs:
+        chosen = [r for r in runs if r.configuration == config]
+        episodes = pd.concat([r.table("episodes") for r in chosen], ignore_index=True)
+        per_seed = np.array([r.table("episodes")["success"].mean() for r in chosen]) * 100
+        dist = final_vf[final_vf["configuration"] == config]["mean"].to_numpy()
+        out.append(
+            TableRow(
+                configuration=config,
+                success=ci(per_seed),
+                iqm_success=float(iqm(per_seed)),
+                reward=_spread(episodes["accumulated_reward"]),
+                success_duration=_spread(episodes[episodes["success"]]["length"] * step_scale),
+                failure_duration=_spread(episodes[episodes["failure"]]["length"] * step_scale),
+                vf_distance=ci(dist) if dist.size else None,
+                better_exit=ci(exit_rates(chosen)) if exits else None,
+                seeds=len(chosen),
+                published=next((v for k, v in paper.items() if config.startswith(k)), None),
+            )
+        )
+    return out
+
+
+def ci(values: np.ndarray) -> Estimate | None:
+    """Mean and bootstrap CI of the finite values (None if there are none)."""
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    if not values.size:
+        return None
+    lo, hi = bootstrap_ci(values)
+    return Estimate(float(values.mean()), float(lo), float(hi))
+
+
+def _spread(values: pd.Series) -> Estimate | None:
+    if values.empty:
+        return None
+    return Estimate(float(values.mean()), std=float(values.std(ddof=0)))
+
+
+def _pm(value: Estimate | None) -> str:
+    return "n/a" if value is None else f"{value.mean:.2f} ± {value.std:.2f}"
+
+
+def _ci_text(value: Estimate | None, digits: int = 2) -> str:
+    if value is None:
+        return "n/a"
+    return f"{value.mean:.{digits}f} [{value.low:.{digits}f}, {value.high:.{digits}f}]"
+
+
+def table2_markdown(results: EnvResults) -> list[str]:
+    """Table II as Markdown lines, with the note that says what each column is."""
+    exits = results.exits
+    lines = [
+        "| configuration | success rate % [95% CI] | IQM success % | accumulated reward | "
+        "success duration | failure duration | VF distance to single [95% CI] | "
+        + ("better exit % [95% CI] | " if exits else "")
+        + "seeds |",
+        "|---|---|---|---|---|---|---|---|" + ("---|" if exits else ""),
+    ]
+    for row in results.rows:
+        lines.append(
+            f"| {markdown(row.configuration)} | {_ci_text(row.success)} "
+            f"| {row.iqm_success:.2f} "
+            f"| {_pm(row.reward)} "
+            f"| {_pm(row.success_duration)} "
+            f"| {_pm(row.failure_duration)} | {_ci_text(row.vf_distance, 3)} "
+            + (f"| {_ci_text(row.better_exit)} " if exits else "")
+            + f"| {row.seeds} |"
+        )
+        published = row.published
+        if published:
+            lines.append(
+                f"| (paper) | {published['success_rate']} | | {published['accumulated_reward']} "
+                f"| {published['success_duration']} | {published['failure_duration']} | | |"
+            )
+    return lines + ["", table2_note(results), ""]
+
+
+def table2_note(results: EnvResults) -> str:
+    """What Table II's columns are (plain text; the Markdown and LaTeX renderings escape it)."""
+    step_scale = results.step_scale
+    return (
+        "Accumulated reward and durations: mean ± std over all evaluation episodes of all seeds;"
+        " success rate: mean over seeds with a bootstrap CI across seeds; VF distance: mean"
+        " abs(V_config - V_single) over the probe states at the end of training, single of the"
+        " same algorithm (PPO or SAC)"
+        + (
+            "; better exit: share of the episodes that left the pen by the exit on the far side"
+            " of the box from the goal, mean over seeds."
+            if results.exits
+            else "."
+        )
+        + (
+            f" Durations in the paper's steps (ML-Agents' 50 Hz steps): {step_scale:g} to one"
+            " decision of this task."
+            if step_scale != 1.0
+            else ""
+        )
+    )
+
+
 def section(
     task: str,
     runs: list[Run],
@@ -143,81 +335,30 @@ def section(
     whose name starts with a key of `paper`), its rows' identities, its contrasts (`rules`
     of the task, `named` pairs of the suites) and the figures drawn for it; durations in the
     paper's steps, `step_scale` to one of the task's."""
-    configs = list(dict.fromkeys(r.configuration for r in runs))
-    vf = distances(runs, layouts)
-    final_vf = vf.sort_values("step").groupby(["configuration", "seed"]).last().reset_index()
-    exits = all({"exit", "better_exit"} <= set(r.table("episodes").columns) for r in runs)
-    lines = [
-        "| configuration | success rate % [95% CI] | IQM success % | accumulated reward | "
-        "success duration | failure duration | VF distance to single [95% CI] | "
-        + ("better exit % [95% CI] | " if exits else "")
-        + "seeds |",
-        "|---|---|---|---|---|---|---|---|" + ("---|" if exits else ""),
-    ]
-    for config in configs:
-        chosen = [r for r in runs if r.configuration == config]
-        episodes = pd.concat([r.table("episodes") for r in chosen], ignore_index=True)
-        per_seed = np.array([r.table("episodes")["success"].mean() for r in chosen]) * 100
-        lo, hi = bootstrap_ci(per_seed)
-        dist = final_vf[final_vf["configuration"] == config]["mean"].to_numpy()
-        if dist.size:
-            dlo, dhi = bootstrap_ci(dist)
-            vf_text = f"{dist.mean():.3f} [{dlo:.3f}, {dhi:.3f}]"
-        else:
-            vf_text = "n/a"
-        lines.append(
-            f"| {markdown(config)} | {per_seed.mean():.2f} [{lo:.2f}, {hi:.2f}] "
-            f"| {iqm(per_seed):.2f} "
-            f"| {_pm(episodes['accumulated_reward'])} "
-            f"| {_pm(episodes[episodes['success']]['length'] * step_scale)} "
-            f"| {_pm(episodes[episodes['failure']]['length'] * step_scale)} | {vf_text} "
-            + (f"| {_ci_text(exit_rates(chosen))} " if exits else "")
-            + f"| {len(chosen)} |"
-        )
-        published = next((v for k, v in (paper or {}).items() if config.startswith(k)), None)
-        if published:
-            lines.append(
-                f"| (paper) | {published['success_rate']} | | {published['accumulated_reward']} "
-                f"| {published['success_duration']} | {published['failure_duration']} | | |"
-            )
-    lines += [
-        "",
-        "Accumulated reward and durations: mean ± std over all evaluation episodes of all seeds;"
-        " success rate: mean over seeds with a bootstrap CI across seeds; VF distance: mean"
-        " abs(V_config - V_single) over the probe states at the end of training, single of the"
-        " same algorithm (PPO or SAC)"
-        + (
-            "; better exit: share of the episodes that left the pen by the exit on the far side"
-            " of the box from the goal, mean over seeds."
-            if exits
-            else "."
-        )
-        + (
-            f" Durations in the paper's steps (ML-Agents' 50 Hz steps): {step_scale:g} to one"
-            " decision of this task."
-            if step_scale != 1.0
-            else ""
-        ),
-        "",
-    ]
+    results = env_results(task, runs, layouts, paper, rules, named, step_scale)
+    lines = table2_markdown(results)
     lines += identities(runs, calibration_seeds or set())
-    contrast_lines, forest = contrast_section(
-        task, runs, rules, named or [], figures / f"{slug(task)}_contrasts.png"
-    )
-    lines += contrast_lines
-    sweep_lines, eta_figure = eta_sensitivity(task, runs, figures / f"{slug(task)}_eta.png")
-    lines += sweep_lines
+    lines += contrast_markdown(results.contrasts)
+    lines += eta_markdown(results.eta)
+    return lines, draw(results, figures)
+
+
+def draw(results: EnvResults, figures: Path, suffix: str = ".png") -> list[Path]:
+    """The task's figures under `figures` (format from `suffix`): training reward (Figures
+    8-9), success, VF distance (Figure 10), the contrasts' forest plot, the eta figure."""
+    task, runs, configs = results.task, results.runs, results.configs
+    name = slug(task)
     drawn = [
-        _training_figure(task, runs, configs, figures / f"{slug(task)}_training.png"),
-        _success_figure(task, runs, configs, figures / f"{slug(task)}_success.png"),
+        _training_figure(task, runs, configs, figures / f"{name}_training{suffix}"),
+        _success_figure(task, runs, configs, figures / f"{name}_success{suffix}"),
     ]
-    if not vf.empty:
-        drawn.append(_vf_figure(task, vf, figures / f"{slug(task)}_vf_distance.png"))
-    if forest is not None:
-        drawn.append(forest)
-    if eta_figure is not None:
-        drawn.append(eta_figure)
-    return lines, drawn
+    if not results.vf.empty:
+        drawn.append(_vf_figure(task, results.vf, figures / f"{name}_vf_distance{suffix}"))
+    if any(r.contrast is not None for r in results.contrasts):
+        drawn.append(_forest_figure(task, results.contrasts, figures / f"{name}_contrasts{suffix}"))
+    if results.eta:
+        drawn.append(_eta_figure(task, results.eta, figures / f"{name}_eta{suffix}"))
+    return drawn
 
 
 def env_steps(run: Run) -> float | None:
@@ -251,13 +392,13 @@ def identities(runs: list[Run], calibration_seeds: set[int]) -> list[str]:
         lines.append(
             f"| {markdown(config)} | {markdown(first.method)} | {markdown(params)} "
             f"| {markdown(', '.join(first.given) or 'none')} | {markdown(first.algorithm)} "
-            f"| {markdown(first.tier)} | {_seed_list(seeds)} | {shown} |"
+            f"| {markdown(first.tier)} | {seed_list(seeds)} | {shown} |"
         )
         warned += [s for s in seeds if s in calibration_seeds]
     lines.append("")
     if warned:
         lines += [
-            f"Warning: seeds {_seed_list(sorted(set(warned)))} of these rows are calibration "
+            f"Warning: seeds {seed_list(sorted(set(warned)))} of these rows are calibration "
             "seeds of their suite (used while tuning the scene or the settings): their results "
             "are not held out.",
             "",
@@ -265,7 +406,7 @@ def identities(runs: list[Run], calibration_seeds: set[int]) -> list[str]:
     return lines
 
 
-def _seed_list(seeds: list[int]) -> str:
+def seed_list(seeds: list[int]) -> str:
     """0-9 for a run of consecutive seeds, else the list."""
     if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
         return f"{seeds[0]}-{seeds[-1]}"
@@ -298,13 +439,24 @@ def contrast_section(
     """The contrasts table (A - B with the paired 95% interval, probability of improvement,
     p-value, verdict and the budget check) and its forest plot."""
     found = contrasts.rows(_contrast_configs(runs), rules, named)
+    return contrast_markdown(found), _forest_figure(task, found, path) if found else None
+
+
+def contrast_markdown(found: list[contrasts.Row]) -> list[str]:
+    """The contrasts as Markdown: the table and the note on its statistics (none if empty)."""
     if not found:
-        return [], None
+        return []
     table = contrast_table(found)
-    flagged = any("**unequal" in line for line in table)
-    lines = ["Contrasts (A - B, paired by seed and by evaluation layout):", "", *table]
-    lines += [
+    flagged = any(_unequal(row) for row in found)
+    return ["Contrasts (A - B, paired by seed and by evaluation layout):", "", *table, ""] + [
+        contrast_note(flagged),
         "",
+    ]
+
+
+def contrast_note(flagged: bool) -> str:
+    """How the contrasts were computed (plain text); `flagged`: a pair's budgets differ."""
+    return (
         "Each seed's difference is its mean over the evaluation layouts both ran (episode k "
         "starts from the same layout under every configuration); the interval is the BCa "
         "bootstrap over seeds of their mean, p the two-sided sign-flip test over seeds, "
@@ -319,10 +471,12 @@ def contrast_section(
             "experience."
             if flagged
             else ""
-        ),
-        "",
-    ]
-    return lines, _forest_figure(task, found, path)
+        )
+    )
+
+
+def _unequal(row: contrasts.Row) -> bool:
+    return row.budget_gap is not None and row.budget_gap > contrasts.BUDGET_TOLERANCE
 
 
 def contrast_table(found: list[contrasts.Row]) -> list[str]:
@@ -335,7 +489,7 @@ def contrast_table(found: list[contrasts.Row]) -> list[str]:
     for row in found:
         c = row.contrast
         budget = "n/a" if row.budget_gap is None else f"{row.budget_gap * 100:.1f}% apart"
-        if row.budget_gap is not None and row.budget_gap > contrasts.BUDGET_TOLERANCE:
+        if _unequal(row):
             budget = f"**unequal: {budget}**"
         if c is None:
             cells = "n/a | n/a | n/a | n/a | no common seed | 0"
@@ -402,14 +556,6 @@ def exit_rates(runs: list[Run]) -> np.ndarray:
     return np.array(rates)
 
 
-def _ci_text(values: np.ndarray) -> str:
-    values = values[np.isfinite(values)]
-    if not values.size:
-        return "n/a"
-    lo, hi = bootstrap_ci(values)
-    return f"{values.mean():.2f} [{lo:.2f}, {hi:.2f}]"
-
-
 def _per_seed(runs: list[Run]) -> dict[str, np.ndarray]:
     episodes = [run.table("episodes") for run in runs]
     return {
@@ -418,53 +564,76 @@ def _per_seed(runs: list[Run]) -> dict[str, np.ndarray]:
     }
 
 
-def eta_sensitivity(task: str, runs: list[Run], path: Path) -> tuple[list[str], Path | None]:
-    """Cooperative-critic's success rate and accumulated reward against eta (means over seeds
-    with 95% CIs), local and vf-chained of the same algorithm (and tier) as reference lines."""
+def eta_groups(runs: list[Run]) -> list[EtaGroup]:
+    """Cooperative-critic's points against eta per algorithm and tier (none unless at least
+    two etas ran), with local and vf-chained (no given controllers) as levels."""
     swept = [r for r in runs if r.method == "cooperative-critic" and _is_eta(r.params.get("eta"))]
     etas = sorted({r.params["eta"] for r in swept})
     if len(etas) < 2:
-        return [], None
-    groups = sorted({(r.algorithm, r.tier) for r in swept})
-    several_tiers = len({tier for _, tier in groups}) > 1
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
-    lines = ["Cooperative-critic against eta (mean over seeds [95% CI]):", ""]
-    for algorithm, tier in groups:
-        which = f", tier {tier}" if several_tiers else ""
+        return []
+    keys = sorted({(r.algorithm, r.tier) for r in swept})
+    several_tiers = len({tier for _, tier in keys}) > 1
+    groups = []
+    for algorithm, tier in keys:
         same = [r for r in runs if r.algorithm == algorithm and r.tier == tier]
         points = []
         for eta in etas:
-            key = (algorithm, tier, eta)
-            chosen = [r for r in swept if (r.algorithm, r.tier, r.params["eta"]) == key]
+            chosen = [
+                r for r in swept if (r.algorithm, r.tier, r.params["eta"]) == (algorithm, tier, eta)
+            ]
             if chosen:
                 points.append((eta, _per_seed(chosen)))
+        levels = {}
+        for method in ("local", "vf-chained"):
+            ref = [r for r in same if r.method == method and not r.given]
+            if ref:
+                levels[method] = {k: float(v.mean()) for k, v in _per_seed(ref).items()}
+        label = f", tier {tier}" if several_tiers else ""
+        groups.append(EtaGroup(algorithm, tier, label, points, levels))
+    return groups
+
+
+def eta_markdown(groups: list[EtaGroup]) -> list[str]:
+    if not groups:
+        return []
+    lines = ["Cooperative-critic against eta (mean over seeds [95% CI]):", ""]
+    for group in groups:
         lines.append(
-            f"- {markdown(algorithm.upper() + which)}: "
+            f"- {markdown(group.algorithm.upper() + group.label)}: "
             + "; ".join(
-                f"eta={eta:g}: success {_ci_text(v['success'])} %, reward {_ci_text(v['reward'])}"
-                for eta, v in points
+                f"eta={eta:g}: success {_ci_text(ci(v['success']))} %, "
+                f"reward {_ci_text(ci(v['reward']))}"
+                for eta, v in group.points
             )
         )
+    return lines + [""]
+
+
+def _eta_figure(task: str, groups: list[EtaGroup], path: Path) -> Path:
+    """Cooperative-critic's success rate and accumulated reward against eta (means over seeds
+    with 95% CIs), local and vf-chained of the same algorithm (and tier) as reference lines."""
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    for group in groups:
+        which = f"{group.algorithm}{group.label}"
         for k, key in enumerate(("success", "reward")):
-            x = np.array([eta for eta, _ in points])
-            mean = np.array([v[key].mean() for _, v in points])
-            cis = np.array([bootstrap_ci(v[key]) for _, v in points])
+            x = np.array([eta for eta, _ in group.points])
+            mean = np.array([v[key].mean() for _, v in group.points])
+            cis = np.array([bootstrap_ci(v[key]) for _, v in group.points])
             axes[k].errorbar(
                 x,
                 mean,
                 yerr=[mean - cis[:, 0], cis[:, 1] - mean],
                 marker="o",
                 capsize=3,
-                label=mpl(f"cooperative-critic ({algorithm}{which})"),
+                label=mpl(f"cooperative-critic ({which})"),
             )
             for method, style in (("local", ":"), ("vf-chained", "--")):
-                ref = [r for r in same if r.method == method and not r.given]
-                if ref:
+                if method in group.levels:
                     axes[k].axhline(
-                        _per_seed(ref)[key].mean(),
+                        group.levels[method][key],
                         linestyle=style,
                         color="gray",
-                        label=mpl(f"{method} ({algorithm}{which})"),
+                        label=mpl(f"{method} ({which})"),
                     )
     for ax, label in zip(axes, ("success rate %", "accumulated reward"), strict=True):
         ax.set_xlabel("eta (weight of the own critic)")
@@ -472,7 +641,7 @@ def eta_sensitivity(task: str, runs: list[Run], path: Path) -> tuple[list[str], 
     axes[0].legend(fontsize=6)
     fig.suptitle(mpl(f"{task}: cooperative-critic eta sensitivity"))
     fig.tight_layout()
-    return lines + [""], _save(fig, path)
+    return _save(fig, path)
 
 
 def _is_eta(value: object) -> bool:
@@ -493,12 +662,22 @@ def _seed_curves(runs: list[Run], bins: int = 30) -> pd.DataFrame:
 
 
 def _seed_lines(ax: plt.Axes, part: pd.DataFrame, y: str, colour, label: str) -> None:
-    """A thin line per seed of `y` against step, and the mean over seeds with a 95% band."""
+    """A thin line per seed of `y` against step, and the mean over seeds with its 95% band
+    (the tables' BCa bootstrap over seeds, seeded: the same runs draw the same figure)."""
     for _, one in part.groupby("seed"):
         ax.plot(one["step"], one[y], color=colour, alpha=0.25, lw=0.7)
-    sns.lineplot(
-        data=part, x="step", y=y, ax=ax, color=colour, errorbar=("ci", 95), label=mpl(label)
-    )
+    steps, means, lows, highs = [], [], [], []
+    for step, at in part.groupby("step", sort=True):
+        values = at[y].to_numpy(dtype=float)
+        values = values[np.isfinite(values)]
+        if values.size:
+            low, high = bootstrap_ci(values, reps=999)
+            steps.append(step)
+            means.append(values.mean())
+            lows.append(low)
+            highs.append(high)
+    ax.plot(steps, means, color=colour, lw=1.5, label=mpl(label))
+    ax.fill_between(steps, lows, highs, color=colour, alpha=0.2, lw=0)
 
 
 def _training_figure(task: str, runs: list[Run], configs: list[str], path: Path) -> Path:
@@ -578,18 +757,20 @@ def _success_figure(task: str, runs: list[Run], configs: list[str], path: Path) 
                 order=order,
                 ax=ax,
                 errorbar=("ci", 95),
+                seed=0,  # its bootstrap: the same runs draw the same figure
                 capsize=0.2,
                 color=sns.color_palette("pastel")[0],
             )
-            sns.stripplot(
-                data=data,
-                x=column,
-                y="configuration",
-                order=order,
-                ax=ax,
+            # Every seed as a point over its bar, jittered by a seeded generator (the same
+            # runs draw the same figure; seaborn's stripplot draws from the global state).
+            jitter = np.random.default_rng(0)
+            rows_at = data["configuration"].map({name: i for i, name in enumerate(order)})
+            ax.scatter(
+                data[column],
+                rows_at + jitter.uniform(-0.15, 0.15, len(data)),
                 color="black",
-                size=3,
-                jitter=0.15,
+                s=9,
+                zorder=3,
             )
             ax.set_xlabel(column)
             ax.set_ylabel("")

@@ -46,13 +46,16 @@ def write_text(path: Path, text: str) -> Path:
 
 
 def save_figure(fig: Any, path: Path, dpi: int) -> Path:
-    """Render the matplotlib figure `fig` in memory (format from the suffix), close it, and
-    write it to `path`."""
+    """Render the matplotlib figure `fig` in memory (format from the suffix; a PDF without its
+    creation date), close it, and write it to `path`."""
     import matplotlib.pyplot as plt  # only reports draw; run processes never load it here
 
     buffer = io.BytesIO()
+    kind = Path(path).suffix.lstrip(".") or "png"
+    # No creation date in a PDF: the same figure gives the same bytes.
+    metadata = {"CreationDate": None} if kind == "pdf" else None
     try:
-        fig.savefig(buffer, format=Path(path).suffix.lstrip(".") or "png", dpi=dpi)
+        fig.savefig(buffer, format=kind, dpi=dpi, metadata=metadata)
     finally:
         plt.close(fig)
     return write_bytes(path, buffer.getvalue())

@@ -1,5 +1,7 @@
 """The SAC learner: its soft value estimate, its replay writes, and the algorithm switch."""
 
+import shutil
+
 import gymnasium as gym
 import numpy as np
 import pandas as pd
@@ -8,7 +10,7 @@ import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
 
-from btbench import registry, suite
+from btbench import paper, registry, suite
 from btbench.cli import main
 from btbench.errors import SpecError
 from btbench.sb3.learners import Replay, _SpacesEnv
@@ -199,6 +201,15 @@ def test_smoke_tiers_of_the_sac_suites_end_to_end(tmp_path):
     assert "- SAC: eta=0: success" in report
     for figure in ("pushbox_eta.png", "pushbox-gates_eta.png", "pushbox-gates_training.png"):
         assert (tmp_path / "report" / "figures" / figure).exists()
+    # The paper's SAC tables: cooperative-critic against eta, the exit choice on the pen scene.
+    made = paper.write([sac, gates], tmp_path / "paper")
+    tables = {p.stem: p.read_text() for p in made.tables}
+    assert r"better exit \% [95\% CI]" in tables["gates-pushbox-gates-table2"]
+    eta = tables["sac-pushbox-eta"]
+    assert "\nSAC & 0 & " in eta and "\nSAC & 1 & " in eta and r"\textit{local}" in eta
+    assert {"sac-pushbox-eta", "gates-pushbox-gates-eta"} <= {p.stem for p in made.figures}
+    if shutil.which("latexmk") and shutil.which("pdftoppm"):
+        assert paper.build_pdf(made.main).pages >= 3
 
 
 @pytest.mark.parametrize(
