@@ -7,7 +7,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from btbench import registry
+from btbench import check, registry
 from btbench.cli import main
 from btbench.errors import BtbenchError, PluginError, SpecError
 from btbench.report_env import scene
@@ -188,6 +188,7 @@ def test_smoke_tier_of_the_metaworld_suite_end_to_end(tmp_path):
     assert main(["run", "metaworld", "--tier", "smoke", "--out", str(out), "--workers", "2"]) == 0
     runs = [read_manifest(r)["config"] for r in complete_runs(out)]
     assert len(runs) == 3 * 8
+    assert check.rule_gaps(out) == []  # every method's boundary rule paid a crossing
     assert {r["task"] for r in runs} == set(MULTI_STAGE)
     assert {r["algorithm"] for r in runs} == {"sac"}
     assert main(["report", str(out), "--out", str(tmp_path / "report")]) == 0

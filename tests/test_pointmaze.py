@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from btbench import registry
+from btbench import check, registry
 from btbench.cli import main
 from btbench.storage import complete_runs
 from btbench.tasks.pointmaze.env import (
@@ -143,6 +143,7 @@ def test_the_smoke_tier_of_the_pointmaze_suite_end_to_end(tmp_path):
     out = tmp_path / "pm"
     assert main(["run", "pointmaze", "--tier", "smoke", "--out", str(out), "--workers", "2"]) == 0
     assert len(complete_runs(out)) == 4 * 6
+    assert check.rule_gaps(out) == []  # every method's boundary rule paid a crossing
     assert main(["report", str(out)]) == 0
     text = (out / "report.md").read_text()
     for name in LAYOUT_NAMES:

@@ -10,7 +10,7 @@ import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
 
-from btbench import paper, registry, suite
+from btbench import check, paper, registry, suite
 from btbench.cli import main
 from btbench.errors import SpecError
 from btbench.sb3.learners import Replay, _SpacesEnv
@@ -185,6 +185,7 @@ def test_smoke_tiers_of_the_sac_suites_end_to_end(tmp_path):
     assert main(["run", "pushbox-sac", "--tier", "smoke", "--out", str(sac), "--workers", "2"]) == 0
     runs = {read_manifest(r)["config"]["configuration"]: r for r in complete_runs(sac)}
     assert len(runs) == 8
+    assert check.rule_gaps(sac) == []  # every method's boundary rule paid a crossing
     # eta = 1 is local: the same seeds give the same controllers and the same episodes.
     pd.testing.assert_frame_equal(
         pd.read_parquet(runs["CCP (SAC) eta=1.0"] / "episodes.parquet"),
@@ -195,6 +196,7 @@ def test_smoke_tiers_of_the_sac_suites_end_to_end(tmp_path):
     )
     gates = tmp_path / "gates"
     assert main(["run", "pushbox-gates", "--tier", "smoke", "--out", str(gates)]) == 0
+    assert check.rule_gaps(gates) == []
     assert main(["report", str(sac), str(gates), "--out", str(tmp_path / "report")]) == 0
     report = (tmp_path / "report" / "report.md").read_text()
     assert "## pushbox-gates" in report and "better exit % [95% CI]" in report

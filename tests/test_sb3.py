@@ -9,13 +9,13 @@ import pandas as pd
 import pytest
 import torch as th
 
-from btbench import registry
+from btbench import check, registry
 from btbench.cli import main
 from btbench.errors import SpecError
 from btbench.sb3.learners import GivenController, PPOController, SeedGroup
 from btbench.sb3.stream import SharedStream
 from btbench.sb3.train import Budget, TrainingDiverged, train
-from btbench.storage import complete_runs
+from btbench.storage import complete_runs, read_manifest
 from btbench.task import EnvGivenController
 
 TASK = registry.task("pushbox")
@@ -182,6 +182,14 @@ def test_smoke_tier_end_to_end_is_deterministic(tmp_path):
         assert main(["run", "pushbox", "--tier", "smoke", "--out", str(out), "--workers", "2"]) == 0
         runs[name] = complete_runs(out)
         assert len(runs[name]) == 5
+    assert check.rule_gaps(tmp_path / "first") == []  # every method's boundary rule paid
+    by_name = {
+        read_manifest(r)["config"]["method"] + str(read_manifest(r)["config"]["given"]): r
+        for r in runs["first"]
+    }
+    assert not pd.read_parquet(by_name["vf-chained[]"] / "episodes.parquet").equals(
+        pd.read_parquet(by_name["local[]"] / "episodes.parquet")
+    )
     for a, b in zip(runs["first"], runs["second"], strict=True):
         pd.testing.assert_frame_equal(
             pd.read_parquet(a / "episodes.parquet"), pd.read_parquet(b / "episodes.parquet")

@@ -100,4 +100,5 @@ def _tables(task, method, budget, trained, folder, save_models, batch) -> dict[s
         "metrics": pd.DataFrame([metrics]),
         "env_steps": trained.env_steps,  # into the manifest (btbench.runner), not a table
         "resumed_at_steps": trained.resumed,  # likewise
+        "boundary_rule_calls": trained.boundary_rule_calls,  # likewise
     }

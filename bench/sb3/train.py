@@ -84,6 +84,9 @@ class Trained:
     seconds: float  # the group's training time (shared by its members)
     env_steps: dict[str, int] = field(default_factory=dict)  # per region trained in, and total
     resumed: list[int] = field(default_factory=list)  # env steps at which it resumed a snapshot
+    # Forward crossings out of each region (by name), while it learned, whose reward the
+    # method's boundary rule gave: 0 everywhere means the rule never reached a learner.
+    boundary_rule_calls: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -93,6 +96,7 @@ class _Progress:
 
     region_steps: np.ndarray  # (members, regions) env steps taken in each region
     next_probe: int
+    rule_calls: np.ndarray | None = None  # (members, regions) crossings the boundary rule paid
     stage: int = 0
     done_steps: int = 0
     controllers: dict[int, Any] | None = None
@@ -171,7 +175,9 @@ def train_group(
     chunk = budget.n_steps * budget.n_envs
     refs = {"task": task, "method": method}
     p = (snapshots.load(refs) if snapshots else None) or _Progress(
-        region_steps=np.zeros((len(seeds), task.n_regions), dtype=np.int64), next_probe=every
+        region_steps=np.zeros((len(seeds), task.n_regions), dtype=np.int64),
+        next_probe=every,
+        rule_calls=np.zeros((len(seeds), task.n_regions), dtype=np.int64),
     )
     if p.done_steps:
         p.resumed.append(p.done_steps)
@@ -208,7 +214,9 @@ def train_group(
                 p.controllers,
                 regions,
                 rewards=_rewards(task, method.monolithic),
-                boundary_value=_boundary(task, method, stage.roles, p.controllers, regions),
+                boundary_value=_boundary(
+                    task, method, stage.roles, p.controllers, regions, p.rule_calls
+                ),
                 n_envs=budget.n_envs,
                 seeds=[seed * 7919 + stage_index for seed in seeds],
             )
@@ -268,9 +276,18 @@ def train_group(
                 seconds=seconds,
                 env_steps=_env_steps(task, method, p.region_steps[m]),
                 resumed=list(p.resumed),
+                boundary_rule_calls=_rule_calls(task, method, p.rule_calls[m]),
             )
         )
     return out
+
+
+def _rule_calls(task: EnvTask, method: Method, by_region: np.ndarray) -> dict[str, int]:
+    """A member's forward crossings paid by the boundary rule, per region left (none for a
+    single policy, which has no boundary)."""
+    if method.monolithic:
+        return {}
+    return {name: int(n) for name, n in zip(task.region_order, by_region, strict=False)}
 
 
 def _env_steps(task: EnvTask, method: Method, by_region: np.ndarray) -> dict[str, int]:
@@ -371,14 +388,19 @@ def _rewards(task: EnvTask, monolithic: bool):
     return rewards
 
 
-def _boundary(task: EnvTask, method: Method, roles: dict, controllers: dict, regions: Any):
+def _boundary(
+    task: EnvTask, method: Method, roles: dict, controllers: dict, regions: Any, calls: np.ndarray
+):
     """v_plus of a forward crossing out of each region, by the method's rule (local helpers
     always use the local completion reward); next values come from the region containing s',
-    under the same member's controllers."""
+    under the same member's controllers. Each crossing the rule pays out of a region that
+    learns in this stage is counted in `calls` (members, regions)."""
 
     def value(region: int, next_obs: np.ndarray, members: np.ndarray) -> np.ndarray:
         if roles.get(region) == HELPER:
             return np.full(len(next_obs), task.local_completion_reward)
+        if roles.get(region) == LEARN:
+            np.add.at(calls, (members, region), 1)
 
         def next_value() -> np.ndarray:
             out = np.zeros(len(next_obs))
