@@ -1,4 +1,4 @@
-"""The `btbench` command: list, run, nightly, report, compare, paper."""
+"""The `btbench` command: list, run, nightly, report, compare, paper, check-method."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from btbench import paper, registry, report, runner, suite
+from btbench import check, paper, registry, report, runner, suite
 from btbench.errors import BtbenchError
 from btbench.method import describe_params
 from btbench.storage import complete_runs
@@ -200,7 +200,24 @@ def parser() -> argparse.ArgumentParser:
     pap.add_argument("--out", default="paper", help="where main.tex, tables/, figures/ go")
     pap.add_argument("--pdf", action="store_true", help="also build main.pdf with latexmk")
     pap.set_defaults(func=_paper)
+    chk = sub.add_parser(
+        "check-method", help="conformance checks of a method plugin (pass / fail per check)"
+    )
+    chk.add_argument("name", help="the method's registered name (btbench list)")
+    chk.set_defaults(func=_check_method)
     return p
+
+
+def _check_method(args: argparse.Namespace) -> int:
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="btbench-check-") as work:
+        checks = check.check_method(args.name, Path(work))
+    for item in checks:
+        print(_one_line(item.line()))
+    failed = sum(not c.passed for c in checks)
+    print(f"{args.name}: {len(checks) - failed} of {len(checks)} checks passed")
+    return 1 if failed else 0
 
 
 def _paper(args: argparse.Namespace) -> int:

@@ -1,0 +1,103 @@
+"""`btbench check-method NAME`: the built-in methods and a third-party plugin pass every check;
+a deliberately broken plugin fails, each broken rule named on a line of its own, exit 1."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from btbench import check
+from btbench.cli import main
+
+PLUGINS = '''
+import dataclasses
+
+import numpy as np
+
+from btbench.method import Method, param
+
+
+@dataclasses.dataclass(frozen=True)
+class BonusParams:
+    bonus: float = param(0.0, "added to the local completion reward")
+
+    def __post_init__(self):
+        if not np.isfinite(self.bonus):
+            raise ValueError(f"bonus must be finite, got {self.bonus}")
+
+
+class BonusLocal(Method):
+    """Local, plus a constant bonus on every forward crossing."""
+
+    name = "bonus-local"
+    Params = BonusParams
+
+    def boundary_value(self, completion_reward, next_value):
+        return completion_reward + self.params.bonus
+
+
+@dataclasses.dataclass(frozen=True)
+class SloppyParams:
+    scale: float = 1.0  # no doc, and NaN is let through
+
+
+class Broken(Method):
+    """Scales the next value, and lets NaN into the rewards."""
+
+    name = "broken"
+    Params = SloppyParams
+    trains_backwards = True
+
+    def boundary_value(self, completion_reward, next_value):
+        return next_value() * float("nan")
+'''
+
+
+def _install(tmp_path) -> dict:
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "checked_plugins.py").write_text(PLUGINS)
+    info = site / "checked_plugins-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: checked-plugins\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(
+        "[btbench.methods]\nbonus-local = checked_plugins:BonusLocal\n"
+        "broken = checked_plugins:Broken\n"
+    )
+    return {**os.environ, "PYTHONPATH": str(site)}
+
+
+def _check(env, name):
+    cmd = [sys.executable, "-m", "btbench.cli", "check-method", name]
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+
+
+@pytest.mark.parametrize("name", ["local", "vf-chained", "cooperative-critic", "single"])
+def test_the_builtin_methods_pass(name, tmp_path):
+    checks = check.check_method(name, tmp_path)
+    assert [c.line() for c in checks if not c.passed] == []
+    assert {c.name for c in checks} >= {"parameters documented", "bad values rejected"}
+    assert any(c.name.startswith("tabular run") for c in checks)
+    assert any(c.name.startswith("learned run") for c in checks)
+
+
+def test_a_plugin_passes_and_a_broken_one_fails_naming_each_broken_rule(tmp_path):
+    env = _install(tmp_path)
+    good = _check(env, "bonus-local")
+    assert good.returncode == 0, good.stdout + good.stderr
+    assert "bonus-local: 6 of 6 checks passed" in good.stdout
+    assert "FAIL" not in good.stdout
+    bad = _check(env, "broken")
+    assert bad.returncode == 1
+    failed = [line for line in bad.stdout.splitlines() if line.startswith("FAIL")]
+    assert any("parameters documented: undocumented: scale" in line for line in failed)
+    assert any("bad values rejected: scale = NaN was accepted" in line for line in failed)
+    assert any(line.startswith("FAIL  learned run") for line in failed)  # NaN in training
+    assert bad.stdout.strip().splitlines()[-1].startswith("broken: ")
+
+
+def test_an_unknown_method_is_one_failed_check(capsys):
+    assert main(["check-method", "no-such-method"]) == 1
+    out = capsys.readouterr().out
+    assert out.startswith("FAIL  registered: ") and "no-such-method" in out
