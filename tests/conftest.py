@@ -1,6 +1,8 @@
 """Shared fixtures."""
 
+import os
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,5 +31,24 @@ def random_replay() -> Callable[..., Replay]:
             (rng.random(n) < done_rate).astype(np.float32),
             np.zeros(n, dtype=np.int64),  # all rows of member 0
         )
+
+    return make
+
+
+@pytest.fixture
+def plugin_package(tmp_path) -> Callable[..., dict]:
+    """A factory of an installed third-party package: `make(module, source, entry_points)`
+    writes module.py and its dist-info (entry_points.txt as given) into a site folder and
+    returns the environment whose PYTHONPATH finds it (for a `btbench` subprocess)."""
+
+    def make(module: str, source: str, entry_points: str) -> dict:
+        site = tmp_path / "site"
+        site.mkdir(exist_ok=True)
+        (site / f"{module}.py").write_text(source)
+        info = Path(site / f"{module}-0.1.dist-info")
+        info.mkdir()
+        (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {module}\nVersion: 0.1\n")
+        (info / "entry_points.txt").write_text(entry_points)
+        return {**os.environ, "PYTHONPATH": str(site)}
 
     return make

@@ -1,7 +1,6 @@
 """`btbench check-method NAME`: the built-in methods and a third-party plugin pass every check;
 a deliberately broken plugin fails, each broken rule named on a line of its own, exit 1."""
 
-import os
 import subprocess
 import sys
 
@@ -54,20 +53,6 @@ class Broken(Method):
 '''
 
 
-def _install(tmp_path) -> dict:
-    site = tmp_path / "site"
-    site.mkdir()
-    (site / "checked_plugins.py").write_text(PLUGINS)
-    info = site / "checked_plugins-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: checked-plugins\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(
-        "[btbench.methods]\nbonus-local = checked_plugins:BonusLocal\n"
-        "broken = checked_plugins:Broken\n"
-    )
-    return {**os.environ, "PYTHONPATH": str(site)}
-
-
 def _check(env, name):
     cmd = [sys.executable, "-m", "btbench.cli", "check-method", name]
     return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
@@ -82,8 +67,13 @@ def test_the_builtin_methods_pass(name, tmp_path):
     assert any(c.name.startswith("learned run") for c in checks)
 
 
-def test_a_plugin_passes_and_a_broken_one_fails_naming_each_broken_rule(tmp_path):
-    env = _install(tmp_path)
+def test_a_plugin_passes_and_a_broken_one_fails_naming_each_broken_rule(plugin_package):
+    env = plugin_package(
+        "checked_plugins",
+        PLUGINS,
+        "[btbench.methods]\nbonus-local = checked_plugins:BonusLocal\n"
+        "broken = checked_plugins:Broken\n",
+    )
     good = _check(env, "bonus-local")
     assert good.returncode == 0, good.stdout + good.stderr
     assert "bonus-local: 6 of 6 checks passed" in good.stdout

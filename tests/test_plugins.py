@@ -1,6 +1,5 @@
 """A third-party plugin package, registered only through entry points, runs like a built-in."""
 
-import os
 import subprocess
 import sys
 import textwrap
@@ -35,27 +34,18 @@ def reversed_fig1():
 '''
 
 
-def _install(tmp_path):
-    site = tmp_path / "site"
-    site.mkdir()
-    (site / "myplugin.py").write_text(PLUGIN)
-    info = site / "myplugin-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: myplugin\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(
-        "[btbench.methods]\nbonus-local = myplugin:BonusLocal\n\n"
-        "[btbench.tasks]\nreversed-fig1 = myplugin:reversed_fig1\n"
-    )
-    return {**os.environ, "PYTHONPATH": str(site)}
-
-
 def _btbench(env, *args):
     cmd = [sys.executable, "-m", "btbench.cli", *args]
     return subprocess.run(cmd, capture_output=True, text=True, env=env)
 
 
-def test_plugin_method_and_task_from_another_package(tmp_path):
-    env = _install(tmp_path)
+def test_plugin_method_and_task_from_another_package(tmp_path, plugin_package):
+    env = plugin_package(
+        "myplugin",
+        PLUGIN,
+        "[btbench.methods]\nbonus-local = myplugin:BonusLocal\n\n"
+        "[btbench.tasks]\nreversed-fig1 = myplugin:reversed_fig1\n",
+    )
     listing = _btbench(env, "list").stdout
     assert "bonus-local" in listing and "bonus (float, default 0.0)" in listing
     assert "reversed-fig1" in listing
