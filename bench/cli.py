@@ -1,4 +1,4 @@
-"""The `btbench` command: list, run, nightly, report, compare, paper, check-method."""
+"""The `btbench` command: list, run, nightly, report, compare, paper, check-method, new-method."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from btbench import check, paper, registry, report, runner, suite
+from btbench import check, paper, registry, report, runner, suite, template
 from btbench.errors import BtbenchError
 from btbench.method import describe_params
 from btbench.storage import complete_runs
@@ -205,7 +205,19 @@ def parser() -> argparse.ArgumentParser:
     )
     chk.add_argument("name", help="the method's registered name (btbench list)")
     chk.set_defaults(func=_check_method)
+    new = sub.add_parser("new-method", help="write a working method plugin package to start from")
+    new.add_argument("name", help="the method's name, e.g. toll-chained")
+    new.add_argument("--out", help="the package folder (default: btbench-NAME)")
+    new.set_defaults(func=_new_method)
     return p
+
+
+def _new_method(args: argparse.Namespace) -> int:
+    out = Path(args.out or f"btbench-{args.name}")
+    written = template.write(args.name, out)
+    print(f"wrote {', '.join(str(p) for p in written)}")
+    print(f"next: pip install -e {out} && btbench check-method {args.name}")
+    return 0
 
 
 def _check_method(args: argparse.Namespace) -> int:

@@ -1,5 +1,5 @@
 """Contrasts: the comparisons that matter on a task, A - B, paired by seed and by evaluation
-layout (DESIGN.md, "Metrics").
+layout (docs/DESIGN.md, "Metrics").
 
 A task declares its contrasts as rules over methods (`EnvTask.contrasts`, e.g.
 "vf-chained - local": every vf-chained configuration against the local one with the same given

@@ -1,6 +1,7 @@
 """The method plugin interface: how the controllers of a task are produced.
 
-A method states its rules once and every backend applies them (DESIGN.md, "Method"):
+A method states its rules once and every backend applies them (docs/DESIGN.md, "Method"; what
+each backend calls and when: docs/methods.md):
 - `boundary_value`: v_plus of a forward crossing in the Restriction (Definition 2);
 - `cooperative_weight`: eta of a cooperative actor objective eta * Q_own + (1 - eta) * Q_next,
   or None for a plain actor; `blend_within`: where it blends (inf: at every state);

@@ -1,4 +1,4 @@
-"""Metrics as pure functions of arrays (DESIGN.md, "Metrics")."""
+"""Metrics as pure functions of arrays (docs/DESIGN.md, "Metrics")."""
 
 from __future__ import annotations
 

@@ -225,7 +225,7 @@ def load(name_or_path: str) -> Suite:
 
 def parse(data: dict[str, Any], source: str = "<suite>") -> Suite:
     """Check a whole suite document and build it; every failure is one SpecError naming the
-    file, the configuration and the key (DESIGN.md, "Trust": nothing runs before this)."""
+    file, the configuration and the key (docs/DESIGN.md, "Trust": nothing runs before this)."""
 
     def fail(message: str) -> SpecError:
         return SpecError(f"suite {source}: {message}")

@@ -91,3 +91,24 @@ def test_an_unknown_method_is_one_failed_check(capsys):
     assert main(["check-method", "no-such-method"]) == 1
     out = capsys.readouterr().out
     assert out.startswith("FAIL  registered: ") and "no-such-method" in out
+
+
+def test_new_method_writes_a_package_that_passes_the_checks(tmp_path, plugin_package, capsys):
+    out = tmp_path / "pkg"
+    assert main(["new-method", "toll-chained", "--out", str(out)]) == 0
+    pyproject = (out / "pyproject.toml").read_text()
+    assert 'toll-chained = "toll_chained:TollChained"' in pyproject
+    assert 'check_method("toll-chained"' in (out / "test_toll_chained.py").read_text()
+    # Installed as pip would (its module and entry point), it passes every check.
+    env = plugin_package(
+        "toll_chained",
+        (out / "toll_chained.py").read_text(),
+        '[btbench.methods]\ntoll-chained = "toll_chained:TollChained"\n'.replace('"', ""),
+    )
+    result = _check(env, "toll-chained")
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "toll-chained: 6 of 6 checks passed" in result.stdout
+    capsys.readouterr()
+    assert main(["new-method", "toll-chained", "--out", str(out)]) == 2  # not over a package
+    assert "exists and is not an empty folder" in capsys.readouterr().err
+    assert main(["new-method", "Toll_Chained", "--out", str(tmp_path / "x")]) == 2
