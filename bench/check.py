@@ -143,7 +143,10 @@ class _Counting:
 
     def boundary_value(self, completion_reward, next_value):
         self.calls += 1
-        return self._method.boundary_value(completion_reward, next_value)
+        value = self._method.boundary_value(completion_reward, next_value)
+        if not np.isfinite(np.asarray(value, dtype=float)).all():
+            raise ValueError("the boundary rule returned a value that is not finite")
+        return value
 
 
 def _tabular_check(cls: type[Method]) -> Check:

@@ -6,6 +6,9 @@ each backend calls and when: docs/methods.md):
 - `cooperative_weight`: eta of a cooperative actor objective eta * Q_own + (1 - eta) * Q_next,
   or None for a plain actor; `blend_within`: where it blends (inf: at every state);
   `next_critic`: what Q_next is at the current region's states (btbench.sb3.cooperative);
+- `exit_model`: a model of each boundary that a learning backend trains from its hand-overs,
+  whose bonus is added to `boundary_value` at that boundary's crossings (T-STAR's
+  discriminator);
 - `monolithic`: one controller for the whole task instead of one per region;
 - `trains_backwards`: the boundary value reads the next regions' values, so a learning backend
   trains regions one at a time from the last to the first (Lemma 3) instead of all at once;
@@ -24,7 +27,7 @@ import dataclasses
 import math
 import typing
 from collections.abc import Callable, Mapping
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
@@ -38,6 +41,18 @@ class NoParams:
 
 NextValue = Callable[[], np.ndarray]
 NEXT_CRITICS = ("extended", "next-replay")  # the choices of `next_critic`
+
+
+class ExitModel(Protocol):
+    """A model of one boundary (region i -> i + 1) of one seed, trained from its hand-overs."""
+
+    def update(self, terminal: np.ndarray, succeeded: np.ndarray) -> None:
+        """Learn from a chunk's hand-overs: the states its forward crossings reached (region i's
+        terminal states) and the entry states of region i + 1's episodes that then succeeded
+        (either may be empty)."""
+
+    def bonus(self, states: np.ndarray) -> np.ndarray:
+        """What a forward crossing to each of `states` earns on top of `boundary_value`."""
 
 
 def param(default: Any, doc: str) -> Any:
@@ -81,6 +96,13 @@ class Method:
         crossings, as the tabular backend) or "next-replay" (the next region's own critic,
         fitted on its own replay only; a learning backend only)."""
         return "extended"
+
+    def exit_model(self, obs_dim: int, seed: int) -> ExitModel | None:
+        """A new model of one boundary for one seed (`seed`: its own random stream), or None
+        (the default): no model. The learning backend trains it from the hand-overs after every
+        chunk and adds its bonus at the boundary's crossings; the exact backend has no
+        hand-overs to learn from and ignores it."""
+        return None
 
     def describe(self) -> str:
         return (self.__doc__ or self.name).strip().splitlines()[0]

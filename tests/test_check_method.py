@@ -58,7 +58,7 @@ def _check(env, name):
     return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
 
 
-@pytest.mark.parametrize("name", ["local", "vf-chained", "cooperative-critic", "single"])
+@pytest.mark.parametrize("name", ["local", "vf-chained", "cooperative-critic", "single", "tstar"])
 def test_the_builtin_methods_pass(name, tmp_path):
     checks = check.check_method(name, tmp_path)
     assert [c.line() for c in checks if not c.passed] == []

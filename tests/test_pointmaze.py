@@ -155,10 +155,15 @@ def test_the_smoke_tier_of_the_pointmaze_suite_end_to_end(tmp_path):
     script = Path(__file__).resolve().parents[1] / "results" / "copy_sweep.py"
     subprocess.run([sys.executable, str(script), str(out), str(copy)], check=True)
     assert not list(copy.rglob("probes.parquet")) and list(copy.rglob("vf_distance.parquet"))
-    assert main(["report", str(copy)]) == 0
-    rows = [line for line in text.splitlines() if line.startswith("| ")]
-    again = (copy / "report.md").read_text().splitlines()
-    assert rows == [line for line in again if line.startswith("| ")]
+    # One task's runs re-reported (a whole second report would double the test's time).
+    one = "pointmaze_fig1-a"
+    assert main(["report", str(out / one), "--out", str(tmp_path / "a")]) == 0
+    assert main(["report", str(copy / one), "--out", str(tmp_path / "b")]) == 0
+    rows = [
+        [ln for ln in (tmp_path / k / "report.md").read_text().splitlines() if ln.startswith("| ")]
+        for k in "ab"
+    ]
+    assert rows[0] == rows[1] and len(rows[0]) > 6
 
 
 @pytest.mark.parametrize("name", ["rooms", "fig1-mix"])

@@ -90,6 +90,7 @@ def assert_identical(a, b, task="pushbox-v1") -> None:
         ("vf-chained", PPO, "ppo", ("push-manual",), 7, "pushbox-v1"),  # its second stage
         ("cooperative-critic", SAC, "sac", (), 6, "pushbox-v1"),
         ("cooperative-critic", SAC, "sac", (), 6, "pointmaze:fig1-a"),
+        ("tstar", PPO, "ppo", ("push-manual",), 5, "pushbox-v1"),  # its discriminators too
     ],
 )
 def test_a_killed_group_resumes_bitwise(

@@ -16,6 +16,11 @@ its entry state with the discounted return of the episode from there (Monte Carl
 controller and the env are fixed, bootstrapped only at a time-out); `take_entries` hands them
 over for the controller's value fit (GivenController.remember).
 
+With `handovers` (a method's exit models, btbench.method.ExitModel), the stream also keeps
+every forward crossing's state s' (a terminal state of the region left) and, once the region
+entered at s' ends, whether it succeeded (left forward, or the task succeeded in it):
+`take_handovers` hands both over, per boundary.
+
 A seed group (several seeds of one configuration trained together) shares one stream: member
 k owns env slots k * n .. k * n + n - 1, reset from its own seeds, and every row handed to a
 controller carries its member, so each member's episodes are those of its seed alone.
@@ -73,6 +78,7 @@ class SharedStream:
         boundary_value: BoundaryValue,
         n_envs: int,
         seeds: list[int],
+        handovers: bool = False,
     ) -> None:
         self.task = task
         self.controllers = controllers
@@ -100,6 +106,14 @@ class SharedStream:
         self._entry_return = np.zeros(n)
         self._entry_discount = np.ones(n)
         self._entries: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+        # Hand-overs (exit models): the region each slot entered at a forward crossing (-1:
+        # none) and its entry state; per boundary (region left), the crossings' states and the
+        # entry states whose region then succeeded, each with its members.
+        self._handovers = handovers
+        self._entered = np.full(n, -1, dtype=np.int64)
+        self._entered_obs = np.zeros_like(self._obs)
+        self._crossings: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self._successes: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
 
     @property
     def obs(self) -> np.ndarray:
@@ -157,6 +171,9 @@ class SharedStream:
                 else:
                     columns = (next_obs[idx], ends, forward, bonus, member)
                     store[r].add(obs[idx], raw, reward, *columns)
+                if self._handovers:
+                    won = forward | (terminated[idx] & info["is_success"][idx].astype(bool))
+                    self._handover(r, idx, forward, won, ends | truncated[idx], nr, next_obs)
                 if self._follow and forward.any():  # after the step: it may end a followed one
                     self._enter(idx[forward], nr[forward], next_obs)
                 self._region_return[idx] += reward
@@ -190,6 +207,7 @@ class SharedStream:
             self._task_return[done] = 0.0
             self._task_length[done] = 0
             self._entry_region[done] = -1  # a hand-over at the task's last step is not followed
+            self._entered[done] = -1
             if done.any():
                 self.core.reset(np.flatnonzero(done))
                 next_obs = self.core.observe()
@@ -228,6 +246,50 @@ class SharedStream:
             record = (self._entry_obs[closed], self._entry_return[closed], self.members[closed])
             self._entries.setdefault(region, []).append(record)
             self._entry_region[closed] = -1
+
+    def _handover(
+        self,
+        region: int,
+        idx: np.ndarray,
+        forward: np.ndarray,
+        won: np.ndarray,
+        ended: np.ndarray,
+        nr: np.ndarray,
+        next_obs: np.ndarray,
+    ) -> None:
+        """Record region `region`'s step for the exit models: the entry states of its episodes
+        begun at a hand-over that now succeed, and its forward crossings (terminal states)."""
+        closing = idx[ended & (self._entered[idx] == region)]
+        good = idx[won & (self._entered[idx] == region)]
+        if good.size and region > 0:
+            self._successes.setdefault(region - 1, []).append(
+                (self._entered_obs[good].copy(), self.members[good])
+            )
+        self._entered[closing] = -1
+        ahead = idx[forward & (nr > region)]
+        if ahead.size:
+            self._crossings.setdefault(region, []).append(
+                (next_obs[ahead].copy(), self.members[ahead])
+            )
+            self._entered[ahead] = nr[forward & (nr > region)]
+            self._entered_obs[ahead] = next_obs[ahead]
+
+    def take_handovers(self) -> dict[int, tuple[np.ndarray, ...]]:
+        """Boundary (the region left) -> (terminal states of its crossings, their members,
+        entry states of the next region's episodes that then succeeded, their members), for
+        the hand-overs seen since the last call."""
+        out = {}
+        for r in sorted(set(self._crossings) | set(self._successes)):
+            parts = []
+            for store in (self._crossings, self._successes):
+                obs = [o for o, _ in store.get(r, [])]
+                members = [m for _, m in store.get(r, [])]
+                dim = self._obs.shape[1:]
+                parts.append(np.concatenate(obs) if obs else np.zeros((0, *dim), np.float32))
+                parts.append(np.concatenate(members) if members else np.zeros(0, np.int64))
+            out[r] = tuple(parts)
+        self._crossings, self._successes = {}, {}
+        return out
 
     def take_entries(self) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Region -> (entry states, their discounted returns, members) of the hand-over

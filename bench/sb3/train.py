@@ -97,6 +97,8 @@ class _Progress:
     region_steps: np.ndarray  # (members, regions) env steps taken in each region
     next_probe: int
     rule_calls: np.ndarray | None = None  # (members, regions) crossings the boundary rule paid
+    # Per member, boundary (region left) -> the method's exit model (none: no exit models).
+    exit_models: list[dict[int, Any]] = field(default_factory=list)
     stage: int = 0
     done_steps: int = 0
     controllers: dict[int, Any] | None = None
@@ -178,6 +180,7 @@ def train_group(
         region_steps=np.zeros((len(seeds), task.n_regions), dtype=np.int64),
         next_probe=every,
         rule_calls=np.zeros((len(seeds), task.n_regions), dtype=np.int64),
+        exit_models=_exit_models(task, method, spaces[0], seeds),
     )
     if p.done_steps:
         p.resumed.append(p.done_steps)
@@ -215,10 +218,11 @@ def train_group(
                 regions,
                 rewards=_rewards(task, method.monolithic),
                 boundary_value=_boundary(
-                    task, method, stage.roles, p.controllers, regions, p.rule_calls
+                    task, method, stage.roles, p.controllers, regions, p.rule_calls, p.exit_models
                 ),
                 n_envs=budget.n_envs,
                 seeds=[seed * 7919 + stage_index for seed in seeds],
+                handovers=bool(p.exit_models),
             )
         controllers, stream, diverged = p.controllers, p.stream, p.diverged
         learning = {r for r, role in stage.roles.items() if role != FROZEN}
@@ -229,6 +233,8 @@ def train_group(
                 p.region_steps[:, r] += np.bincount(batch.members, minlength=len(seeds))
             for r, (obs, returns, members) in stream.take_entries().items():
                 controllers[r].remember(obs, returns, members)
+            if p.exit_models:
+                _update_exit_models(p.exit_models, stream.take_handovers(), learning, diverged)
             remaining = 1.0 - stream.steps / stage.steps
             for r in sorted((learning | evaluating) & set(batches)):
                 check = _Divergence(task, r, stream.steps, seeds, diverged, controllers)
@@ -280,6 +286,29 @@ def train_group(
             )
         )
     return out
+
+
+def _exit_models(task: EnvTask, method: Method, space: Any, seeds: list[int]) -> list[dict]:
+    """Per member, the method's exit model of each boundary (none if the method has none)."""
+    if method.monolithic or task.n_regions < 2:
+        return []
+    dim = int(np.prod(space.shape))
+    models = [
+        {r: method.exit_model(dim, seed * 1_000 + r) for r in range(task.n_regions - 1)}
+        for seed in seeds
+    ]
+    return models if any(m is not None for member in models for m in member.values()) else []
+
+
+def _update_exit_models(models: list[dict], handovers: dict, learning: set, diverged) -> None:
+    """Each member's exit models learn from its own hand-overs at boundaries out of a region
+    that learns in this stage."""
+    for r, (terminal, t_members, succeeded, s_members) in handovers.items():
+        if r not in learning:
+            continue
+        for m, member in enumerate(models):
+            if m not in diverged and member.get(r) is not None:
+                member[r].update(terminal[t_members == m], succeeded[s_members == m])
 
 
 def _rule_calls(task: EnvTask, method: Method, by_region: np.ndarray) -> dict[str, int]:
@@ -389,10 +418,17 @@ def _rewards(task: EnvTask, monolithic: bool):
 
 
 def _boundary(
-    task: EnvTask, method: Method, roles: dict, controllers: dict, regions: Any, calls: np.ndarray
+    task: EnvTask,
+    method: Method,
+    roles: dict,
+    controllers: dict,
+    regions: Any,
+    calls: np.ndarray,
+    exit_models: list[dict],
 ):
     """v_plus of a forward crossing out of each region, by the method's rule (local helpers
-    always use the local completion reward); next values come from the region containing s',
+    always use the local completion reward), plus the bonus of the member's exit model of
+    that boundary if the method has one; next values come from the region containing s',
     under the same member's controllers. Each crossing the rule pays out of a region that
     learns in this stage is counted in `calls` (members, regions)."""
 
@@ -409,7 +445,13 @@ def _boundary(
             return task.gamma * out
 
         v = method.boundary_value(task.local_completion_reward, next_value)
-        return np.broadcast_to(np.asarray(v, dtype=np.float64), (len(next_obs),)).copy()
+        v = np.broadcast_to(np.asarray(v, dtype=np.float64), (len(next_obs),)).copy()
+        for m in np.unique(members) if exit_models else ():
+            model = exit_models[m].get(region)
+            if model is not None:
+                pick = members == m
+                v[pick] += np.asarray(model.bonus(next_obs[pick]), dtype=np.float64)
+        return v
 
     return value
 
