@@ -650,15 +650,19 @@ def _is_eta(value: object) -> bool:
 
 def _seed_curves(runs: list[Run], bins: int = 30) -> pd.DataFrame:
     """Each run's training reward per (stage, region), binned on shared step bins: columns
-    seed, stage, region, step (bin centre), return (mean over the bin's region episodes)."""
+    seed, stage, region, step (bin centre), return (mean over the bin's region episodes; a
+    committed reference's curves are already binned, each row weighted by its `episodes`)."""
     curves = pd.concat([r.table("curves").assign(seed=r.seed) for r in runs], ignore_index=True)
     if curves.empty:
         return pd.DataFrame(columns=["seed", "stage", "region", "step", "return"])
     edges = np.linspace(curves["step"].min(), curves["step"].max() + 1, bins + 1)
     centres = (edges[:-1] + edges[1:]) / 2
     curves["step"] = centres[np.clip(np.digitize(curves["step"], edges) - 1, 0, bins - 1)]
+    weight = curves["episodes"] if "episodes" in curves else pd.Series(1.0, index=curves.index)
+    curves = curves.assign(weighted=curves["return"] * weight, weight=weight)
     keys = ["seed", "stage", "region", "step"]
-    return curves.groupby(keys, as_index=False)["return"].mean()
+    sums = curves.groupby(keys, as_index=False)[["weighted", "weight"]].sum()
+    return sums.assign(**{"return": sums["weighted"] / sums["weight"]})[[*keys, "return"]]
 
 
 def _seed_lines(ax: plt.Axes, part: pd.DataFrame, y: str, colour, label: str) -> None:

@@ -1,7 +1,10 @@
 """Copy a sweep's report and its finished runs' small tables into the repository (the rule of
 results/README.md: manifests, metrics, evaluation episodes, per-checkpoint curves and the
 value-function distance per probe layout and checkpoint, `vf_distance.parquet`; never models,
-raw probe values or per-episode training logs). Unfinished runs (`.partial`) are skipped;
+raw probe values or per-episode training logs). The training curves are binned: per stage and
+region, at most CURVE_BINS bins of equal step width, each the mean return and length of its
+region episodes with their count (a nightly push-box run has about 43,000 region episodes,
+455 KB; the report's training figure draws 30 bins). Unfinished runs (`.partial`) are skipped;
 running it again after more runs finish adds them. `btbench report DEST` reads the copy.
 
     btbench report SWEEP && python results/copy_sweep.py SWEEP DEST
@@ -13,11 +16,40 @@ import argparse
 import shutil
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
+
 from btbench.report import vf_distance_tables
 from btbench.storage import complete_runs
 
 REPORT = ("report.csv", "report.md", "sweep.json")
-TABLES = ("manifest.json", "metrics.parquet", "episodes.parquet", "curves.parquet")
+TABLES = ("manifest.json", "metrics.parquet", "episodes.parquet")
+CURVE_BINS = 300
+
+
+def bin_curves(curves: pd.DataFrame, bins: int = CURVE_BINS) -> pd.DataFrame:
+    """Per (stage, region): the region episodes in at most `bins` bins of equal step width,
+    each row the bin's mean step, return and length and its number of `episodes` (a group
+    with no more rows than bins is kept as it is, with `episodes` 1)."""
+    parts = []
+    for (stage, region), group in curves.groupby(["stage", "region"], sort=True):
+        if len(group) <= bins:
+            parts.append(group.assign(episodes=1))
+            continue
+        edges = np.linspace(group["step"].min(), group["step"].max() + 1, bins + 1)
+        which = np.clip(np.digitize(group["step"], edges) - 1, 0, bins - 1)
+        binned = group.groupby(which).agg(
+            step=("step", "mean"),
+            ret=("return", "mean"),
+            length=("length", "mean"),
+            episodes=("return", "size"),
+        )
+        binned = binned.rename(columns={"ret": "return"}).assign(stage=stage, region=region)
+        parts.append(binned.reset_index(drop=True))
+    if not parts:
+        return curves.assign(episodes=pd.Series(dtype=np.int64))
+    columns = [*curves.columns, "episodes"]
+    return pd.concat(parts, ignore_index=True)[columns]
 
 
 def copy_sweep(sweep: Path, dest: Path) -> list[Path]:
@@ -38,8 +70,13 @@ def copy_sweep(sweep: Path, dest: Path) -> list[Path]:
         for name in TABLES:
             if (run / name).is_file():
                 shutil.copy2(run / name, dest / relative / name)
+        if (run / "curves.parquet").is_file():
+            curves = bin_curves(pd.read_parquet(run / "curves.parquet"))
+            curves.to_parquet(dest / relative / "curves.parquet", index=False)
         if run.resolve() in summaries:
-            summaries[run.resolve()].to_parquet(dest / relative / "vf_distance.parquet", index=False)
+            summaries[run.resolve()].to_parquet(
+                dest / relative / "vf_distance.parquet", index=False
+            )
         copied.append(relative)
     return copied
 
