@@ -25,6 +25,7 @@ from btbench import metrics
 DEFAULT_RULES = (
     "vf-chained - local",
     "vf-chained - best cooperative-critic",
+    "vf-chained - tstar",
     "vf-chained - single",
 )
 # (column of the episodes table, shown name, scale)

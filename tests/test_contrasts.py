@@ -183,6 +183,7 @@ def test_every_learned_task_declares_the_default_rules(name):
     assert [contrasts.parse_rule(rule)[1:] for rule in task.contrasts] == [
         ("local", False),
         ("cooperative-critic", True),
+        ("tstar", False),
         ("single", False),
     ]
 
