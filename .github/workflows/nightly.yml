@@ -15,6 +15,8 @@ jobs:
       - uses: actions/setup-python@v5
         with:
           python-version: "3.11"
+      - name: TeX for the paper's PDF (Debian packages, as .ci/run installs them)
+        run: sudo apt-get update -qq && sudo apt-get install -y -qq --no-install-recommends $(cat .ci/tex-packages)
       - name: Run, report and compare
         # Learned suites join SUITES as their nightly references are committed (issue 22).
         run: make nightly
@@ -29,3 +31,12 @@ jobs:
             results/runs/*/figures
             results/runs/**/manifest.json
             results/runs/**/*.parquet
+      - name: The paper from the committed references, with its PDF
+        if: always()
+        run: make paper
+      - name: Keep the paper
+        if: always()
+        uses: actions/upload-artifact@v4
+        with:
+          name: paper-${{ github.run_id }}
+          path: paper/
