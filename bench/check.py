@@ -52,7 +52,7 @@ class Check:
 
 
 # Where `check_method` runs a method: a grid-rooms task (exact) and push-box on each learning
-# algorithm, at budgets that pay boundary crossings in a few seconds (the smoke tiers').
+# algorithm, at smoke-sized budgets that pay boundary crossings in a few seconds.
 TABULAR_TASK = "gridrooms-fig1-a"
 LEARNED_TASK = "pushbox"
 BUDGETS = {
@@ -189,7 +189,7 @@ def _learned_check(name: str, method: Method, algorithm: str, work: Path) -> Che
         source=f"check-method {name}",
     )
     results = runner.run_suite(loaded, work, workers=1, progress=False)
-    failed = [r for r in results if r.status != "complete" and r.status != "skipped"]
+    failed = [r for r in results if r.status not in ("complete", "skipped")]
     if failed:
         return Check(title, False, f"{failed[0].status}: {failed[0].error}")
     (run,) = complete_runs(work)

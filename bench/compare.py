@@ -167,14 +167,8 @@ def _verdict(ref, metric, sides, seeds, alpha, threshold, inner: str, what: str)
     better, so a regression is a rise."""
     delta = hierarchical_bootstrap(*sides)
     low, high = np.quantile(delta, [alpha, 1.0 - alpha])
-    worse, better = (
-        (low > threshold, high < -threshold)
-        if metric == VF
-        else (
-            high < -threshold,
-            low > threshold,
-        )
-    )
+    rise, fall = low > threshold, high < -threshold
+    worse, better = (rise, fall) if metric == VF else (fall, rise)
     verdict = REGRESSION if worse else IMPROVEMENT if better else SAME
     test = (
         f"paired hierarchical bootstrap (seeds, then {inner}), Delta "

@@ -64,6 +64,11 @@ class Row:
     budget_gap: float | None  # relative difference of the total env steps (None: unknown)
     rule: str  # the rule or "suite" that asked for it
 
+    @property
+    def unequal(self) -> bool:
+        """Whether the two trained on totals further apart than the tolerance."""
+        return self.budget_gap is not None and self.budget_gap > BUDGET_TOLERANCE
+
 
 def parse_rule(rule: str) -> tuple[str, str, bool]:
     """ "A - B" or "A - best B" -> (A, B, best)."""

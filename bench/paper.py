@@ -247,13 +247,11 @@ def tex(text: object) -> str:
 
 
 def _ci(value: Estimate | None, digits: int = 2) -> str:
-    if value is None:
-        return "n/a"
-    return tex(f"{value.mean:.{digits}f} [{value.low:.{digits}f}, {value.high:.{digits}f}]")
+    return tex(report_env.ci_text(value, digits))
 
 
 def _pm(value: Estimate | None) -> str:
-    return "n/a" if value is None else tex(f"{value.mean:.2f} ± {value.std:.2f}")
+    return tex(report_env.pm_text(value))
 
 
 def booktabs(
@@ -346,7 +344,7 @@ def contrast_table(found: list[contrasts.Row], caption: str, label: str) -> str:
             budget = "n/a"
         else:
             budget = tex(f"{row.budget_gap * 100:.1f}% apart")
-            if row.budget_gap > contrasts.BUDGET_TOLERANCE:
+            if row.unequal:
                 budget = rf"\textbf{{unequal: {budget}}}"
         if c is None:
             cells = ["n/a", "n/a", "n/a", "no common seed", "0"]
@@ -364,10 +362,7 @@ def contrast_table(found: list[contrasts.Row], caption: str, label: str) -> str:
             + cells
             + [budget]
         )
-    flagged = any(
-        r.budget_gap is not None and r.budget_gap > contrasts.BUDGET_TOLERANCE for r in found
-    )
-    note = tex(report_env.contrast_note(flagged).replace("**", ""))
+    note = tex(report_env.contrast_note(any(r.unequal for r in found)).replace("**", ""))
     return booktabs(columns, rows, caption, label, note)
 
 
@@ -677,14 +672,7 @@ def _deviations(references: list[Reference], found: dict[str, list[contrasts.Row
         for title, text, needs in DEVIATIONS
         if not needs or needs in kinds
     ]
-    unequal = {
-        name: [
-            r
-            for r in rows
-            if r.budget_gap is not None and r.budget_gap > contrasts.BUDGET_TOLERANCE
-        ]
-        for name, rows in sorted(found.items())
-    }
+    unequal = {name: [r for r in rows if r.unequal] for name, rows in sorted(found.items())}
     broken = [
         f"{name}: {len({(r.a, r.b) for r in rows})} of {len({(r.a, r.b) for r in found[name]})} "
         f"contrasted pairs, up to {max(r.budget_gap for r in rows) * 100:.0f}% apart"

@@ -67,12 +67,6 @@ class Run:
         return self.tables[name]
 
 
-def _pm(values: pd.Series) -> str:
-    if values.empty:
-        return "n/a"
-    return f"{values.mean():.2f} ± {values.std(ddof=0):.2f}"
-
-
 def _reference(runs: list[Run]) -> dict[tuple[str, str, int], np.ndarray]:
     """Final probe values of the monolithic policy (pi_E) per algorithm, tier and seed."""
     out = {}
@@ -258,11 +252,13 @@ def _spread(values: pd.Series) -> Estimate | None:
     return Estimate(float(values.mean()), std=float(values.std(ddof=0)))
 
 
-def _pm(value: Estimate | None) -> str:
+def pm_text(value: Estimate | None) -> str:
+    """`mean ± std` of a cell (n/a for none)."""
     return "n/a" if value is None else f"{value.mean:.2f} ± {value.std:.2f}"
 
 
-def _ci_text(value: Estimate | None, digits: int = 2) -> str:
+def ci_text(value: Estimate | None, digits: int = 2) -> str:
+    """`mean [low, high]` of a cell (n/a for none)."""
     if value is None:
         return "n/a"
     return f"{value.mean:.{digits}f} [{value.low:.{digits}f}, {value.high:.{digits}f}]"
@@ -280,12 +276,12 @@ def table2_markdown(results: EnvResults) -> list[str]:
     ]
     for row in results.rows:
         lines.append(
-            f"| {markdown(row.configuration)} | {_ci_text(row.success)} "
+            f"| {markdown(row.configuration)} | {ci_text(row.success)} "
             f"| {row.iqm_success:.2f} "
-            f"| {_pm(row.reward)} "
-            f"| {_pm(row.success_duration)} "
-            f"| {_pm(row.failure_duration)} | {_ci_text(row.vf_distance, 3)} "
-            + (f"| {_ci_text(row.better_exit)} " if exits else "")
+            f"| {pm_text(row.reward)} "
+            f"| {pm_text(row.success_duration)} "
+            f"| {pm_text(row.failure_duration)} | {ci_text(row.vf_distance, 3)} "
+            + (f"| {ci_text(row.better_exit)} " if exits else "")
             + f"| {row.seeds} |"
         )
         published = row.published
@@ -447,7 +443,7 @@ def contrast_markdown(found: list[contrasts.Row]) -> list[str]:
     if not found:
         return []
     table = contrast_table(found)
-    flagged = any(_unequal(row) for row in found)
+    flagged = any(row.unequal for row in found)
     return ["Contrasts (A - B, paired by seed and by evaluation layout):", "", *table, ""] + [
         contrast_note(flagged),
         "",
@@ -475,10 +471,6 @@ def contrast_note(flagged: bool) -> str:
     )
 
 
-def _unequal(row: contrasts.Row) -> bool:
-    return row.budget_gap is not None and row.budget_gap > contrasts.BUDGET_TOLERANCE
-
-
 def contrast_table(found: list[contrasts.Row]) -> list[str]:
     """The contrasts as Markdown table lines; a budget gap over the tolerance is in bold."""
     lines = [
@@ -489,7 +481,7 @@ def contrast_table(found: list[contrasts.Row]) -> list[str]:
     for row in found:
         c = row.contrast
         budget = "n/a" if row.budget_gap is None else f"{row.budget_gap * 100:.1f}% apart"
-        if _unequal(row):
+        if row.unequal:
             budget = f"**unequal: {budget}**"
         if c is None:
             cells = "n/a | n/a | n/a | n/a | no common seed | 0"
@@ -601,8 +593,8 @@ def eta_markdown(groups: list[EtaGroup]) -> list[str]:
         lines.append(
             f"- {markdown(group.algorithm.upper() + group.label)}: "
             + "; ".join(
-                f"eta={eta:g}: success {_ci_text(ci(v['success']))} %, "
-                f"reward {_ci_text(ci(v['reward']))}"
+                f"eta={eta:g}: success {ci_text(ci(v['success']))} %, "
+                f"reward {ci_text(ci(v['reward']))}"
                 for eta, v in group.points
             )
         )

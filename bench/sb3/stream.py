@@ -266,27 +266,27 @@ class SharedStream:
                 (self._entered_obs[good].copy(), self.members[good])
             )
         self._entered[closing] = -1
-        ahead = idx[forward & (nr > region)]
+        onward = forward & (nr > region)
+        ahead = idx[onward]
         if ahead.size:
             self._crossings.setdefault(region, []).append(
                 (next_obs[ahead].copy(), self.members[ahead])
             )
-            self._entered[ahead] = nr[forward & (nr > region)]
+            self._entered[ahead] = nr[onward]
             self._entered_obs[ahead] = next_obs[ahead]
 
     def take_handovers(self) -> dict[int, tuple[np.ndarray, ...]]:
         """Boundary (the region left) -> (terminal states of its crossings, their members,
         entry states of the next region's episodes that then succeeded, their members), for
         the hand-overs seen since the last call."""
+        no_obs, no_members = np.zeros((0, *self._obs.shape[1:]), np.float32), np.zeros(0, np.int64)
         out = {}
         for r in sorted(set(self._crossings) | set(self._successes)):
             parts = []
             for store in (self._crossings, self._successes):
-                obs = [o for o, _ in store.get(r, [])]
-                members = [m for _, m in store.get(r, [])]
-                dim = self._obs.shape[1:]
-                parts.append(np.concatenate(obs) if obs else np.zeros((0, *dim), np.float32))
-                parts.append(np.concatenate(members) if members else np.zeros(0, np.int64))
+                pairs = store.get(r, [])
+                parts.append(np.concatenate([o for o, _ in pairs]) if pairs else no_obs)
+                parts.append(np.concatenate([m for _, m in pairs]) if pairs else no_members)
             out[r] = tuple(parts)
         self._crossings, self._successes = {}, {}
         return out
