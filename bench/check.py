@@ -20,7 +20,9 @@ from btbench.storage import complete_runs, read_manifest
 def rule_gaps(sweep: Path) -> list[str]:
     """One line per finished learned run of a multi-region task whose boundary rule paid no
     forward crossing while a region learned (`boundary_rule_calls` in its manifest, per region
-    left); runs of a single policy, which has no boundary, are not listed."""
+    left), or whose method's model hooks never learned from data or whose transition
+    controllers never acted (`hook_calls`, `transition_steps`); runs of a single policy, which
+    has no boundary, are not listed."""
     gaps = []
     for run in complete_runs(Path(sweep)):
         manifest = read_manifest(run) or {}
@@ -38,6 +40,12 @@ def rule_gaps(sweep: Path) -> list[str]:
                 f"{where}: the boundary rule of {config['method']} paid no forward crossing "
                 f"while a region learned ({', '.join(f'{k}: {v}' for k, v in calls.items())})"
             )
+        idle = [name for name, n in manifest.get("hook_calls", {}).items() if n == 0]
+        acted = manifest.get("transition_steps")
+        if acted is not None and not any(acted.values()):
+            idle.append("transition controllers (acted 0 steps)")
+        if idle:
+            gaps.append(f"{where}: hooks of {config['method']} never exercised: {', '.join(idle)}")
     return gaps
 
 
@@ -72,7 +80,9 @@ def check_method(name: str, work: Path) -> list[Check]:
     """The conformance checks of a method plugin (`btbench check-method`): its parameters
     documented, defaults valid and bad values rejected; a run on a grid-rooms task (the exact
     backend) and on push-box (the learning backend: PPO, or SAC for a cooperative objective),
-    finite and finished; its boundary rule called on each backend. Runs go under `work`."""
+    finite and finished; its boundary rule called on each backend, and on the learning backend
+    its exit and transition models trained and its transition controllers acting, where it has
+    them (the manifest's `hook_calls` and `transition_steps`). Runs go under `work`."""
     checks: list[Check] = []
     try:
         cls = registry.method_class(name)
@@ -199,10 +209,12 @@ def _learned_check(name: str, method: Method, algorithm: str, work: Path) -> Che
     gaps = [] if method.monolithic else rule_gaps(work)
     if gaps:
         return Check(title, False, gaps[0])
-    calls = (read_manifest(run) or {}).get("boundary_rule_calls", {})
+    manifest = read_manifest(run) or {}
+    calls = manifest.get("boundary_rule_calls", {})
+    used = "".join(f", {name} {n}x" for name, n in manifest.get("hook_calls", {}).items())
     return Check(
         title,
         True,
         f"{len(episodes)} evaluation episodes, success {episodes['success'].mean():.0%}, "
-        f"boundary rule paid {sum(calls.values())} crossing(s)",
+        f"boundary rule paid {sum(calls.values())} crossing(s){used}",
     )

@@ -26,6 +26,7 @@ DEFAULT_RULES = (
     "vf-chained - local",
     "vf-chained - best cooperative-critic",
     "vf-chained - tstar",
+    "vf-chained - transition",
     "vf-chained - single",
 )
 # (column of the episodes table, shown name, scale)

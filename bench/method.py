@@ -9,6 +9,10 @@ each backend calls and when: docs/methods.md):
 - `exit_model`: a model of each boundary that a learning backend trains from its hand-overs,
   whose bonus is added to `boundary_value` at that boundary's crossings (T-STAR's
   discriminator);
+- `transition_steps` / `transition_model`: a controller of its own that acts for a few steps
+  after each forward crossing into a region before that region's controller takes over, on a
+  reward a method-owned model of the boundary gives and learns (transition policies' proximity
+  predictor);
 - `monolithic`: one controller for the whole task instead of one per region;
 - `trains_backwards`: the boundary value reads the next regions' values, so a learning backend
   trains regions one at a time from the last to the first (Lemma 3) instead of all at once;
@@ -53,6 +57,26 @@ class ExitModel(Protocol):
 
     def bonus(self, states: np.ndarray) -> np.ndarray:
         """What a forward crossing to each of `states` earns on top of `boundary_value`."""
+
+
+class TransitionModel(Protocol):
+    """The model of one boundary (region i -> i + 1) of one seed that pays its transition
+    controller, which acts after each forward crossing into region i + 1 until it hands over
+    (`Method.transition_steps`) or its run leaves region i + 1."""
+
+    def reward(self, obs: np.ndarray, next_obs: np.ndarray, outcome: np.ndarray) -> np.ndarray:
+        """The transition controller's reward of each step obs -> next_obs. `outcome` per row:
+        RUNNING, HANDED_OVER (its last step: region i + 1's controller takes over at
+        next_obs), LEFT_FORWARD (the run left region i + 1 forward or the task succeeded in
+        it) or LEFT_BACKWARD (it left backward or the task failed)."""
+
+    def update(self, runs: list[tuple[np.ndarray, bool]]) -> None:
+        """Learn from finished runs: each run's states (the crossing state, ..., the state it
+        ended at) and whether region i + 1 then succeeded (it, or the controller it handed over
+        to, left region i + 1 forward or the task succeeded there)."""
+
+
+RUNNING, HANDED_OVER, LEFT_FORWARD, LEFT_BACKWARD = 0, 1, 2, -1  # a transition step's outcome
 
 
 def param(default: Any, doc: str) -> Any:
@@ -102,6 +126,17 @@ class Method:
         (the default): no model. The learning backend trains it from the hand-overs after every
         chunk and adds its bonus at the boundary's crossings; the exact backend has no
         hand-overs to learn from and ignores it."""
+        return None
+
+    def transition_steps(self) -> int:
+        """How many steps a transition controller acts after each forward crossing into a
+        region (every region but the first), before handing over to that region's controller;
+        0 (the default): none. Its reward comes from `transition_model`."""
+        return 0
+
+    def transition_model(self, obs_dim: int, seed: int) -> TransitionModel | None:
+        """A new model of one boundary for one seed, paying and learning from its transition
+        controller's runs (needed when `transition_steps` > 0; the learning backend only)."""
         return None
 
     def describe(self) -> str:

@@ -58,13 +58,21 @@ def _check(env, name):
     return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
 
 
-@pytest.mark.parametrize("name", ["local", "vf-chained", "cooperative-critic", "single", "tstar"])
+BUILTIN = ["local", "vf-chained", "cooperative-critic", "single", "tstar", "transition"]
+
+
+@pytest.mark.parametrize("name", BUILTIN)
 def test_the_builtin_methods_pass(name, tmp_path):
     checks = check.check_method(name, tmp_path)
     assert [c.line() for c in checks if not c.passed] == []
     assert {c.name for c in checks} >= {"parameters documented", "bad values rejected"}
     assert any(c.name.startswith("tabular run") for c in checks)
     assert any(c.name.startswith("learned run") for c in checks)
+    learned = next(c for c in checks if c.name.startswith("learned run"))
+    if name == "tstar":
+        assert "exit_model.update" in learned.detail
+    if name == "transition":
+        assert "transition_model.update" in learned.detail
 
 
 def test_a_plugin_passes_and_a_broken_one_fails_naming_each_broken_rule(plugin_package):

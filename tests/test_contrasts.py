@@ -184,6 +184,7 @@ def test_every_learned_task_declares_the_default_rules(name):
         ("local", False),
         ("cooperative-critic", True),
         ("tstar", False),
+        ("transition", False),
         ("single", False),
     ]
 

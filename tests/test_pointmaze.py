@@ -142,7 +142,7 @@ def test_a_waypoint_controller_solves_every_layout_within_the_time_limit(name):
 def test_the_smoke_tier_of_the_pointmaze_suite_end_to_end(tmp_path):
     out = tmp_path / "pm"
     assert main(["run", "pointmaze", "--tier", "smoke", "--out", str(out), "--workers", "2"]) == 0
-    assert len(complete_runs(out)) == 4 * 7
+    assert len(complete_runs(out)) == 4 * 8
     assert check.rule_gaps(out) == []  # every method's boundary rule paid a crossing
     assert main(["report", str(out)]) == 0
     text = (out / "report.md").read_text()

@@ -3,6 +3,7 @@ item 4): each configuration of a multi-region task pays some forward crossing by
 a region learns (`boundary_rule_calls` in the manifest), so a chained plugin with another rule
 gets other smoke results than vf-chained."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -65,3 +66,28 @@ def test_a_chained_plugin_with_another_rule_gets_other_smoke_results():
     assert sum(vf.boundary_rule_calls.values()) > 0
     ours, theirs = vf.probes["values"].iloc[-1], shifted.probes["values"].iloc[-1]
     assert not np.allclose(ours, theirs)  # what the rule paid reached the learned values
+
+
+def test_a_run_whose_hooks_never_ran_is_named(tmp_path):
+    """A method's models that never learned, or transition controllers that never acted, make
+    a smoke run as uninformative as an unpaid rule."""
+    config = {"algorithm": "sac", "task": "pushbox", "method": "transition", "seed": 0}
+    manifest = {
+        "status": "complete",
+        "config": config | {"configuration": "Transition (SAC)"},
+        "boundary_rule_calls": {"move to": 12, "push": 0},
+        "hook_calls": {"transition_model.update": 0},
+        "transition_steps": {"into push": 0},
+    }
+    run = tmp_path / "pushbox" / "Transition_SAC" / "seed-0"
+    run.mkdir(parents=True)
+    (run / "manifest.json").write_text(json.dumps(manifest))
+    (gap,) = check.rule_gaps(tmp_path)
+    assert gap.endswith(
+        "hooks of transition never exercised: transition_model.update, "
+        "transition controllers (acted 0 steps)"
+    )
+    manifest["hook_calls"]["transition_model.update"] = 3
+    manifest["transition_steps"]["into push"] = 40
+    (run / "manifest.json").write_text(json.dumps(manifest))
+    assert check.rule_gaps(tmp_path) == []

@@ -184,7 +184,7 @@ def test_smoke_tiers_of_the_sac_suites_end_to_end(tmp_path):
     sac = tmp_path / "sac"
     assert main(["run", "pushbox-sac", "--tier", "smoke", "--out", str(sac), "--workers", "2"]) == 0
     runs = {read_manifest(r)["config"]["configuration"]: r for r in complete_runs(sac)}
-    assert len(runs) == 9
+    assert len(runs) == 10
     assert check.rule_gaps(sac) == []  # every method's boundary rule paid a crossing
     # eta = 1 is local: the same seeds give the same controllers and the same episodes.
     pd.testing.assert_frame_equal(

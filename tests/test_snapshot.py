@@ -81,6 +81,10 @@ def assert_identical(a, b, task="pushbox-v1") -> None:
     for region in a.controllers:
         acts = [t.controllers[region].act(probe, deterministic=True)[0] for t in (a, b)]
         np.testing.assert_array_equal(*acts)
+    assert a.transits.keys() == b.transits.keys() and a.transit_steps == b.transit_steps
+    for boundary in a.transits:
+        acts = [t.transits[boundary].act(probe, deterministic=True)[0] for t in (a, b)]
+        np.testing.assert_array_equal(*acts)
 
 
 @pytest.mark.parametrize(
@@ -91,6 +95,7 @@ def assert_identical(a, b, task="pushbox-v1") -> None:
         ("cooperative-critic", SAC, "sac", (), 6, "pushbox-v1"),
         ("cooperative-critic", SAC, "sac", (), 6, "pointmaze:fig1-a"),
         ("tstar", PPO, "ppo", ("push-manual",), 5, "pushbox-v1"),  # its discriminators too
+        ("transition", SAC, "sac", (), 5, "pushbox-v1"),  # its controllers, runs and models
     ],
 )
 def test_a_killed_group_resumes_bitwise(

@@ -75,7 +75,9 @@ def run_group(
 
 
 def _tables(task, method, budget, trained, folder, save_models, batch) -> dict[str, pd.DataFrame]:
-    policy = ComposedPolicy(trained.controllers, trained.regions)
+    policy = ComposedPolicy(
+        trained.controllers, trained.regions, trained.transits, method.transition_steps()
+    )
     episodes = evaluate(
         task.make_batch, policy, budget.eval_episodes, EVAL_SEED, slots=task.eval_slots
     )
@@ -85,6 +87,8 @@ def _tables(task, method, budget, trained, folder, save_models, batch) -> dict[s
         for region, controller in trained.controllers.items():
             name = "single" if method.monolithic else task.region_order[region].replace(" ", "-")
             controller.save(str(models / name))
+        for b, controller in trained.transits.items():
+            controller.save(str(models / f"transition-{b}"))
     probes = trained.probes.assign(values=[np.asarray(v) for v in trained.probes["values"]])
     metrics = table2(episodes) | {
         "train_seconds": trained.seconds,
@@ -101,4 +105,5 @@ def _tables(task, method, budget, trained, folder, save_models, batch) -> dict[s
         "env_steps": trained.env_steps,  # into the manifest (btbench.runner), not a table
         "resumed_at_steps": trained.resumed,  # likewise
         "boundary_rule_calls": trained.boundary_rule_calls,  # likewise
-    }
+        "hook_calls": trained.hook_calls,  # likewise
+    } | ({"transition_steps": trained.transit_steps} if trained.transits else {})

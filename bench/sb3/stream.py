@@ -21,6 +21,13 @@ every forward crossing's state s' (a terminal state of the region left) and, onc
 entered at s' ends, whether it succeeded (left forward, or the task succeeded in it):
 `take_handovers` hands both over, per boundary.
 
+With `transits` (a method's transition controllers, btbench.method.TransitionModel), a
+forward crossing into region i + 1 hands the slot to boundary i's transition controller, which
+acts until it has run `steps` steps (then region i + 1's controller takes over: the hand-over)
+or the slot leaves region i + 1; its episodes end there (not bootstrapped), paid by the
+boundary's model, and each run's states, with whether region i + 1 then succeeded, are kept for
+the model (`take_runs`). Region i + 1's own episodes start at the hand-over.
+
 A seed group (several seeds of one configuration trained together) shares one stream: member
 k owns env slots k * n .. k * n + n - 1, reset from its own seeds, and every row handed to a
 controller carries its member, so each member's episodes are those of its seed alone.
@@ -34,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from btbench.method import HANDED_OVER, LEFT_BACKWARD, LEFT_FORWARD, RUNNING
 from btbench.sb3.learners import Batch, Replay
 from btbench.task import EnvTask
 
@@ -52,6 +60,17 @@ class _Transitions:
 
     def __len__(self) -> int:
         return sum(len(p[0]) for p in self.parts)
+
+
+@dataclass
+class Transits:
+    """A method's transition controllers: boundary i -> the seed group's controller acting
+    after forward crossings into region i + 1, per member boundary i -> its model, and how
+    many steps each acts before it hands over."""
+
+    controllers: dict[int, Any]
+    models: list[dict[int, Any]]
+    steps: int
 
 
 @dataclass
@@ -79,6 +98,7 @@ class SharedStream:
         n_envs: int,
         seeds: list[int],
         handovers: bool = False,
+        transits: Transits | None = None,
     ) -> None:
         self.task = task
         self.controllers = controllers
@@ -114,6 +134,17 @@ class SharedStream:
         self._entered_obs = np.zeros_like(self._obs)
         self._crossings: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
         self._successes: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+        # Transitions (module docstring): per slot the boundary whose transition controller
+        # acts (-1: none) and its steps left, the run's states so far, and the boundary of a
+        # run handed over whose outcome is pending (-1: none); per boundary the finished runs
+        # (states, succeeded, member) and the last chunk's batches.
+        self.transits = transits
+        self._transit = np.full(n, -1, dtype=np.int64)
+        self._left = np.zeros(n, dtype=np.int64)
+        self._path: list[list[np.ndarray]] = [[] for _ in range(n)]
+        self._pending = np.full(n, -1, dtype=np.int64)
+        self._runs: dict[int, list[tuple[np.ndarray, bool, int]]] = {}
+        self.transit_batches: dict[int, Batch | Replay] = {}
 
     @property
     def obs(self) -> np.ndarray:
@@ -127,11 +158,20 @@ class SharedStream:
 
     def collect(self, n_steps: int) -> dict[int, Batch | Replay]:
         store = {r: _Transitions() for r in self.controllers}
+        transits = self.transits.controllers if self.transits else {}
+        store_t = {b: _Transitions() for b in transits}
         for t in range(n_steps):
             obs = self.obs
-            region = self._region
+            region = np.where(self._transit < 0, self._region, -2)  # -2: a transition acts
             actions = np.zeros((self.n, *self.core.action_space.shape), dtype=np.float32)
-            acted = {}
+            acted, acted_t = {}, {}
+            for b, controller in transits.items():
+                idx = np.flatnonzero(self._transit == b)
+                if idx.size:
+                    member = self.members[idx]
+                    out = controller.act(obs[idx], member, self.envs[idx])
+                    actions[idx] = out[0]
+                    acted_t[b] = (idx, member, *out[1:])
             for r, controller in self.controllers.items():
                 idx = np.flatnonzero(region == r)
                 if idx.size:
@@ -144,6 +184,9 @@ class SharedStream:
             next_obs, task_reward, terminated, truncated, info = self.core.step(actions)
             next_region = self.regions(next_obs)
             done = terminated | truncated
+            for b, (idx, member, raw, values, log_probs) in acted_t.items():
+                step = (obs, next_obs, terminated, truncated, info, next_region, t == n_steps - 1)
+                self._transit_step(b, idx, member, raw, values, log_probs, step, store_t[b])
             for r, (idx, member, raw, values, log_probs) in acted.items():
                 reward = self.rewards(r, {k: v[idx] for k, v in info.items()}, task_reward[idx])
                 nr = next_region[idx]
@@ -176,6 +219,10 @@ class SharedStream:
                     self._handover(r, idx, forward, won, ends | truncated[idx], nr, next_obs)
                 if self._follow and forward.any():  # after the step: it may end a followed one
                     self._enter(idx[forward], nr[forward], next_obs)
+                if self.transits:
+                    won = forward | (terminated[idx] & info["is_success"][idx].astype(bool))
+                    self._settle(r, idx, won, ends | truncated[idx])
+                    self._begin(idx[forward & ~truncated[idx]], nr[forward & ~truncated[idx]])
                 self._region_return[idx] += reward
                 self._region_length[idx] += 1
                 finished = idx[ends | truncated[idx]]
@@ -208,13 +255,88 @@ class SharedStream:
             self._task_length[done] = 0
             self._entry_region[done] = -1  # a hand-over at the task's last step is not followed
             self._entered[done] = -1
+            self._transit[done], self._pending[done] = -1, -1
             if done.any():
                 self.core.reset(np.flatnonzero(done))
                 next_obs = self.core.observe()
                 next_region[done] = self.regions(next_obs[done])
             self._obs, self._region = next_obs, next_region
         self.steps += n_steps * self.per_member
-        return {r: self._batch(r, store[r]) for r in self.controllers if len(store[r])}
+        self.transit_batches = {
+            b: self._batch(transits[b], store_t[b]) for b in transits if len(store_t[b])
+        }
+        return {
+            r: self._batch(self.controllers[r], store[r]) for r in self.controllers if len(store[r])
+        }
+
+    def _transit_step(self, b, idx, member, raw, values, log_probs, step, store) -> None:
+        """A step of boundary `b`'s transition controller in slots `idx`: its reward from each
+        member's model, its transitions stored, its runs' states kept; a run ends at the
+        hand-over or when the slot leaves region b + 1 (module docstring)."""
+        obs, next_obs, terminated, truncated, info, next_region, last = step
+        home, term, cut = b + 1, terminated[idx], truncated[idx]
+        nr = next_region[idx]
+        left = term | (nr != home)
+        success = info["is_success"][idx].astype(bool)
+        won = (~term & left & ((nr > home) | (nr < 0))) | (term & success)
+        self._left[idx] -= 1
+        handed = ~left & (self._left[idx] <= 0)
+        outcome = np.full(idx.size, RUNNING, dtype=np.int8)
+        outcome[handed], outcome[left & won], outcome[left & ~won] = (
+            HANDED_OVER, LEFT_FORWARD, LEFT_BACKWARD
+        )  # fmt: skip
+        reward = np.zeros(idx.size)
+        for m in np.unique(member):
+            pick = member == m
+            got = self.transits.models[m][b].reward(obs[idx][pick], next_obs[idx][pick],
+                                                    outcome[pick])  # fmt: skip
+            reward[pick] = np.asarray(got, dtype=np.float64)
+        ends = left | handed
+        controller = self.transits.controllers[b]
+        if controller.on_policy:
+            next_values = np.zeros(idx.size)
+            if (~ends).any():
+                next_values[~ends] = controller.value(next_obs[idx[~ends]], member[~ends])
+            end = ends | cut | last
+            store.add(obs[idx], raw, reward, values, log_probs, next_values, ends, end, idx, member)
+        else:
+            no = np.zeros(idx.size, dtype=bool)
+            store.add(obs[idx], raw, reward, next_obs[idx], ends, no, no.astype(float), member)
+        for k, i in enumerate(idx):
+            self._path[i].append(obs[i].copy())
+            if not (ends[k] or cut[k]):
+                continue
+            self._path[i].append(next_obs[i].copy())
+            if handed[k] and not cut[k]:  # its outcome: how region b + 1 then ends
+                self._pending[i] = b
+            else:
+                self._record(b, i, bool(won[k]))
+            self._transit[i] = -1
+
+    def _begin(self, slots: np.ndarray, regions: np.ndarray) -> None:
+        """Hand slots that crossed forward into a region with a transition controller to it."""
+        pick = np.isin(regions - 1, list(self.transits.controllers)) & (regions > 0)
+        for i, r in zip(slots[pick], regions[pick], strict=True):
+            self._transit[i], self._left[i], self._path[i] = r - 1, self.transits.steps, []
+
+    def _settle(self, region: int, idx: np.ndarray, won: np.ndarray, ended: np.ndarray) -> None:
+        """The runs handed over to `region` whose region episode ended at this step: their
+        outcome is whether it won."""
+        waiting = (self._pending[idx] == region - 1) & (region > 0) & ended
+        for i, ok in zip(idx[waiting], won[waiting], strict=True):
+            self._record(region - 1, i, bool(ok))
+            self._pending[i] = -1
+
+    def _record(self, b: int, slot: int, succeeded: bool) -> None:
+        states = np.stack(self._path[slot]).astype(np.float32)
+        self._runs.setdefault(b, []).append((states, succeeded, int(self.members[slot])))
+        self._path[slot] = []
+
+    def take_runs(self) -> dict[int, list[tuple[np.ndarray, bool, int]]]:
+        """Boundary -> the transition runs settled since the last call: (states, whether
+        region b + 1 then succeeded, member)."""
+        out, self._runs = self._runs, {}
+        return out
 
     def _enter(self, slots: np.ndarray, regions: np.ndarray, next_obs: np.ndarray) -> None:
         """Start following the episodes that `slots` begin in `regions` at a hand-over."""
@@ -301,8 +423,7 @@ class SharedStream:
         self._entries = {}
         return out
 
-    def _batch(self, region: int, transitions: _Transitions) -> Batch | Replay:
-        controller = self.controllers[region]
+    def _batch(self, controller: Any, transitions: _Transitions) -> Batch | Replay:
         columns = [np.concatenate(c) for c in zip(*transitions.parts, strict=True)]
         if not controller.on_policy:
             obs, actions, reward, next_obs, ends, forward, bonus, members = columns

@@ -30,7 +30,7 @@ from btbench.sb3.evaluate import by_region
 from btbench.sb3.learners import GivenController, PPOController, SeedGroup
 from btbench.sb3.sac import SACController
 from btbench.sb3.snapshot import Snapshots
-from btbench.sb3.stream import SharedStream
+from btbench.sb3.stream import SharedStream, Transits
 from btbench.suite import ALGORITHMS
 from btbench.task import EnvTask
 
@@ -87,6 +87,13 @@ class Trained:
     # Forward crossings out of each region (by name), while it learned, whose reward the
     # method's boundary rule gave: 0 everywhere means the rule never reached a learner.
     boundary_rule_calls: dict[str, int] = field(default_factory=dict)
+    # Boundary -> the member's transition controller (a method's `transition_steps`), and
+    # the env steps they acted, per region entered ("into <region>").
+    transits: dict[int, Any] = field(default_factory=dict)
+    transit_steps: dict[str, int] = field(default_factory=dict)
+    # How often the method's models learned from data: "exit_model.update" and
+    # "transition_model.update" (none: the method has no such model).
+    hook_calls: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -99,6 +106,13 @@ class _Progress:
     rule_calls: np.ndarray | None = None  # (members, regions) crossings the boundary rule paid
     # Per member, boundary (region left) -> the method's exit model (none: no exit models).
     exit_models: list[dict[int, Any]] = field(default_factory=list)
+    # Per member, boundary -> the method's transition model; the current stage's transition
+    # controllers and the trained ones; (members, regions) env steps they acted per region.
+    transit_models: list[dict[int, Any]] = field(default_factory=list)
+    transits: dict[int, Any] | None = None
+    final_transits: dict[int, Any] = field(default_factory=dict)
+    transit_steps: np.ndarray | None = None
+    hook_calls: np.ndarray | None = None  # (members, 2) updates of exit / transition models
     stage: int = 0
     done_steps: int = 0
     controllers: dict[int, Any] | None = None
@@ -149,6 +163,7 @@ def train_group(
         raise SpecError(f"{method.name} blends Q critics: it needs algorithm 'sac'")
     given = task.given(given_names)
     stages = plan(method, task, given, budget)
+    _check_transitions(method, task, given)
     later_learned = [r for r in range(1, task.n_regions) if r not in given]
     if method.refines_next_values() and algorithm != "ppo" and later_learned:
         raise SpecError(
@@ -161,8 +176,9 @@ def train_group(
     ppo = budget.ppo | {"gamma": task.gamma}
     sac = budget.sac | {"gamma": task.gamma}
 
-    def new(region: int, stage_index: int) -> Any:
-        members = [seed * 1000 + stage_index * 10 + region for seed in seeds]
+    def new(region: int, stage_index: int, transition: bool = False) -> Any:
+        slot = task.n_regions + region if transition else region  # its own random stream
+        members = [seed * 1000 + stage_index * 10 + slot for seed in seeds]
         if region in given:  # policy evaluation by a V critic, whatever the algorithm
             controller = given[region]
             return SeedGroup(lambda s: GivenController(controller, *spaces, ppo, s), members)
@@ -181,6 +197,9 @@ def train_group(
         next_probe=every,
         rule_calls=np.zeros((len(seeds), task.n_regions), dtype=np.int64),
         exit_models=_exit_models(task, method, spaces[0], seeds),
+        transit_models=_transit_models(task, method, spaces[0], seeds),
+        transit_steps=np.zeros((len(seeds), task.n_regions), dtype=np.int64),
+        hook_calls=np.zeros((len(seeds), 2), dtype=np.int64),
     )
     if p.done_steps:
         p.resumed.append(p.done_steps)
@@ -208,7 +227,9 @@ def train_group(
                 r: p.final[r] if role == FROZEN else new(r, stage_index)
                 for r, role in stage.roles.items()
             }
-            for controller in p.controllers.values():
+            if p.transit_models:
+                p.transits = {b: new(b, stage_index, True) for b in range(task.n_regions - 1)}
+            for controller in [*p.controllers.values(), *(p.transits or {}).values()]:
                 controller.alive[list(p.diverged)] = False
             if eta is not None:
                 _cooperate(task, method, p.controllers, eta)
@@ -223,10 +244,13 @@ def train_group(
                 n_envs=budget.n_envs,
                 seeds=[seed * 7919 + stage_index for seed in seeds],
                 handovers=bool(p.exit_models),
+                transits=_transits(method, p.transits, p.transit_models),
             )
         controllers, stream, diverged = p.controllers, p.stream, p.diverged
+        transits = p.transits or {}
         learning = {r for r, role in stage.roles.items() if role != FROZEN}
         evaluating = _refined(method, stage.roles, controllers)
+        everyone = [*controllers.values(), *transits.values()]  # what a diverged seed stops
         while stream.steps < stage.steps and len(diverged) < len(seeds):
             batches = stream.collect(budget.n_steps)
             for r, batch in batches.items():  # a chunk's env steps, by the region taken in
@@ -234,10 +258,25 @@ def train_group(
             for r, (obs, returns, members) in stream.take_entries().items():
                 controllers[r].remember(obs, returns, members)
             if p.exit_models:
-                _update_exit_models(p.exit_models, stream.take_handovers(), learning, diverged)
+                handovers = stream.take_handovers()
+                _update_exit_models(p.exit_models, handovers, learning, diverged, p.hook_calls)
+            for b, runs in stream.take_runs().items():
+                for m, member in enumerate(p.transit_models):
+                    mine = [(states, ok) for states, ok, k in runs if k == m]
+                    if m not in diverged and mine:
+                        member[b].update(mine)
+                        p.hook_calls[m, 1] += 1
             remaining = 1.0 - stream.steps / stage.steps
+            for b, batch in stream.transit_batches.items():  # taken in region b + 1
+                counts = np.bincount(batch.members, minlength=len(seeds))
+                p.region_steps[:, b + 1] += counts
+                p.transit_steps[:, b + 1] += counts
+                check = _Divergence(task, b + 1, stream.steps, seeds, diverged, everyone)
+                check.rows(batch)
+                transits[b].train(batch, max(remaining, 0.0))
+                check.parameters(transits[b])
             for r in sorted((learning | evaluating) & set(batches)):
-                check = _Divergence(task, r, stream.steps, seeds, diverged, controllers)
+                check = _Divergence(task, r, stream.steps, seeds, diverged, everyone)
                 check.rows(batches[r])
                 if r in learning:
                     controllers[r].train(batches[r], max(remaining, 0.0))
@@ -255,10 +294,11 @@ def train_group(
         for r, role in stage.roles.items():
             if role == LEARN:
                 p.final[r] = controllers[r]
+        p.final_transits = transits
         offset = p.done_steps - stream.steps
         p.curves.append(_region_curve(stream, task, method, stage_index, offset))
         p.episodes.append(_episode_curve(stream, stage_index, offset))
-        p.stage, p.controllers, p.stream = stage_index + 1, None, None
+        p.stage, p.controllers, p.stream, p.transits = stage_index + 1, None, None, None
     if snapshots:
         snapshot()  # trained: a run killed in its evaluation resumes there
     bar.close()
@@ -283,9 +323,59 @@ def train_group(
                 env_steps=_env_steps(task, method, p.region_steps[m]),
                 resumed=list(p.resumed),
                 boundary_rule_calls=_rule_calls(task, method, p.rule_calls[m]),
+                transits={b: c.member(m) for b, c in p.final_transits.items()},
+                transit_steps=_transit_steps(task, p.transit_models, p.transit_steps[m]),
+                hook_calls=_hook_calls(p, m),
             )
         )
     return out
+
+
+def _transits(method: Method, controllers: dict | None, models: list) -> Transits | None:
+    return Transits(controllers, models, method.transition_steps()) if controllers else None
+
+
+def _check_transitions(method: Method, task: EnvTask, given: dict) -> None:
+    """Transition controllers need every region learned at once, from the first."""
+    if method.transition_steps() <= 0:
+        return
+    if method.monolithic or method.trains_backwards or method.cooperative_weight() is not None:
+        raise SpecError(
+            f"{method.name}: transition controllers go with regions that all learn at once "
+            "(not monolithic, trains_backwards or a cooperative objective)"
+        )
+    if given:
+        raise SpecError(
+            f"{method.name}: transition controllers with given controllers are not supported "
+            f"(given: {', '.join(task.region_order[r] for r in sorted(given))})"
+        )
+
+
+def _transit_models(task: EnvTask, method: Method, space: Any, seeds: list[int]) -> list[dict]:
+    """Per member, the method's transition model of each boundary (none: no transitions)."""
+    if method.transition_steps() <= 0 or task.n_regions < 2:
+        return []
+    dim = int(np.prod(space.shape))
+    models = [
+        {b: method.transition_model(dim, seed * 1_000 + 500 + b) for b in range(task.n_regions - 1)}
+        for seed in seeds
+    ]
+    for member in models:
+        for b, model in member.items():
+            if model is None:
+                raise SpecError(
+                    f"{method.name}: transition_steps > 0 but no transition_model for "
+                    f"boundary {task.region_order[b]!r} -> {task.region_order[b + 1]!r}"
+                )
+    return models
+
+
+def _transit_steps(task: EnvTask, models: list, by_region: np.ndarray) -> dict[str, int]:
+    """A member's env steps acted by transition controllers, per region entered."""
+    if not models:
+        return {}
+    names = task.region_order[1:]
+    return {f"into {name}": int(n) for name, n in zip(names, by_region[1:], strict=False)}
 
 
 def _exit_models(task: EnvTask, method: Method, space: Any, seeds: list[int]) -> list[dict]:
@@ -300,15 +390,24 @@ def _exit_models(task: EnvTask, method: Method, space: Any, seeds: list[int]) ->
     return models if any(m is not None for member in models for m in member.values()) else []
 
 
-def _update_exit_models(models: list[dict], handovers: dict, learning: set, diverged) -> None:
+def _update_exit_models(models: list[dict], handovers: dict, learning, diverged, calls) -> None:
     """Each member's exit models learn from its own hand-overs at boundaries out of a region
-    that learns in this stage."""
+    that learns in this stage (counted in `calls[:, 0]` where there were any)."""
     for r, (terminal, t_members, succeeded, s_members) in handovers.items():
         if r not in learning:
             continue
         for m, member in enumerate(models):
             if m not in diverged and member.get(r) is not None:
-                member[r].update(terminal[t_members == m], succeeded[s_members == m])
+                mine = terminal[t_members == m], succeeded[s_members == m]
+                member[r].update(*mine)
+                calls[m, 0] += bool(len(mine[0]) or len(mine[1]))
+
+
+def _hook_calls(p: _Progress, m: int) -> dict[str, int]:
+    names = ("exit_model.update", "transition_model.update")
+    models = (p.exit_models, p.transit_models)
+    counts = zip(names, p.hook_calls[m], models, strict=True)
+    return {name: int(n) for name, n, has in counts if has}
 
 
 def _rule_calls(task: EnvTask, method: Method, by_region: np.ndarray) -> dict[str, int]:
@@ -351,7 +450,7 @@ class _Divergence:
             f"NaN or inf in training of {self.task.name} region "
             f"{self.task.region_order[self.region]!r} at step {self.step} (seed {self.seeds[m]})"
         )
-        for controller in self.controllers.values():
+        for controller in self.controllers:
             controller.alive[m] = False
 
 
