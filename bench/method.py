@@ -73,7 +73,8 @@ class TransitionModel(Protocol):
     def update(self, runs: list[tuple[np.ndarray, bool]]) -> None:
         """Learn from finished runs: each run's states (the crossing state, ..., the state it
         ended at) and whether region i + 1 then succeeded (it, or the controller it handed over
-        to, left region i + 1 forward or the task succeeded there)."""
+        to, left region i + 1 forward or the task succeeded there) or failed (left it backward
+        or the task failed there); runs that ended in a time-out are not passed."""
 
 
 RUNNING, HANDED_OVER, LEFT_FORWARD, LEFT_BACKWARD = 0, 1, 2, -1  # a transition step's outcome

@@ -140,6 +140,11 @@ def test_evaluation_hands_over_as_training_does():
     assert got == want
     transit, _ = policy._advance(np.array([1]), state, np.array([True]))
     assert transit[0] == -1
+    # Out of every region (no controller acted), then into region 1: no crossing of a
+    # controller, so no transition (training begins one only at a controller's crossing).
+    state = (np.array([-1]), np.array([0]), np.array([-1]))
+    transit, _ = policy._advance(np.array([1]), state, np.array([False]))
+    assert transit[0] == -1
 
 
 def test_the_stream_hands_each_crossing_to_the_transition_controller(monkeypatch):

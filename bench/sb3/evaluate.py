@@ -75,7 +75,8 @@ class ComposedPolicy:
         transit[start], prev[start] = -1, region[start]
         going = transit >= 0
         transit[going & ((left <= 0) | (region != transit + 1))] = -1
-        cross = ~going & ~start & (region > prev) & np.isin(region - 1, list(self.transits))
+        cross = ~going & ~start & (prev >= 0) & (region > prev)
+        cross &= np.isin(region - 1, list(self.transits))
         transit[cross], left[cross] = region[cross] - 1, self.steps
         return transit, left
 

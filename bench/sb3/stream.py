@@ -26,7 +26,9 @@ forward crossing into region i + 1 hands the slot to boundary i's transition con
 acts until it has run `steps` steps (then region i + 1's controller takes over: the hand-over)
 or the slot leaves region i + 1; its episodes end there (not bootstrapped), paid by the
 boundary's model, and each run's states, with whether region i + 1 then succeeded, are kept for
-the model (`take_runs`). Region i + 1's own episodes start at the hand-over.
+the model (`take_runs`; a run whose outcome is a time-out, in the run or in the episode of
+region i + 1 that followed it, settles nothing and is dropped). Region i + 1's own episodes
+start at the hand-over.
 
 A seed group (several seeds of one configuration trained together) shares one stream: member
 k owns env slots k * n .. k * n + n - 1, reset from its own seeds, and every row handed to a
@@ -221,7 +223,7 @@ class SharedStream:
                     self._enter(idx[forward], nr[forward], next_obs)
                 if self.transits:
                     won = forward | (terminated[idx] & info["is_success"][idx].astype(bool))
-                    self._settle(r, idx, won, ends | truncated[idx])
+                    self._settle(r, idx, won, ends & ~won, ends | truncated[idx])
                     self._begin(idx[forward & ~truncated[idx]], nr[forward & ~truncated[idx]])
                 self._region_return[idx] += reward
                 self._region_length[idx] += 1
@@ -307,7 +309,9 @@ class SharedStream:
             if not (ends[k] or cut[k]):
                 continue
             self._path[i].append(next_obs[i].copy())
-            if handed[k] and not cut[k]:  # its outcome: how region b + 1 then ends
+            if cut[k] and not won[k]:  # a time-out settles nothing: the run is dropped
+                self._path[i] = []
+            elif handed[k]:  # its outcome: how region b + 1 then ends
                 self._pending[i] = b
             else:
                 self._record(b, i, bool(won[k]))
@@ -319,13 +323,15 @@ class SharedStream:
         for i, r in zip(slots[pick], regions[pick], strict=True):
             self._transit[i], self._left[i], self._path[i] = r - 1, self.transits.steps, []
 
-    def _settle(self, region: int, idx: np.ndarray, won: np.ndarray, ended: np.ndarray) -> None:
+    def _settle(self, region: int, idx: np.ndarray, won, lost, ended: np.ndarray) -> None:
         """The runs handed over to `region` whose region episode ended at this step: their
-        outcome is whether it won."""
+        outcome is whether it won; one that timed out (`ended`, not won, not `lost`) is
+        dropped."""
         waiting = (self._pending[idx] == region - 1) & (region > 0) & ended
-        for i, ok in zip(idx[waiting], won[waiting], strict=True):
-            self._record(region - 1, i, bool(ok))
-            self._pending[i] = -1
+        for i, ok, bad in zip(idx[waiting], won[waiting], lost[waiting], strict=True):
+            if ok or bad:
+                self._record(region - 1, i, bool(ok))
+            self._path[i], self._pending[i] = [], -1
 
     def _record(self, b: int, slot: int, succeeded: bool) -> None:
         states = np.stack(self._path[slot]).astype(np.float32)

@@ -272,6 +272,7 @@ def train_group(
                 p.region_steps[:, b + 1] += counts
                 p.transit_steps[:, b + 1] += counts
                 check = _Divergence(task, b + 1, stream.steps, seeds, diverged, everyone)
+                check.what = "the transition controller into"
                 check.rows(batch)
                 transits[b].train(batch, max(remaining, 0.0))
                 check.parameters(transits[b])
@@ -344,6 +345,8 @@ def _check_transitions(method: Method, task: EnvTask, given: dict) -> None:
             f"{method.name}: transition controllers go with regions that all learn at once "
             "(not monolithic, trains_backwards or a cooperative objective)"
         )
+    if type(method).exit_model is not Method.exit_model:
+        raise SpecError(f"{method.name}: transition controllers with exit models are not supported")
     if given:
         raise SpecError(
             f"{method.name}: transition controllers with given controllers are not supported "
@@ -433,6 +436,7 @@ class _Divergence:
     def __init__(self, task, region, step, seeds, diverged, controllers) -> None:
         self.task, self.region, self.step, self.seeds = task, region, step, seeds
         self.diverged, self.controllers = diverged, controllers
+        self.what = "region"  # what learned: a region's controller or a transition's
 
     def rows(self, batch: Any) -> None:
         bad = ~np.isfinite(batch.targets)
@@ -447,7 +451,7 @@ class _Divergence:
         if m in self.diverged:
             return
         self.diverged[m] = TrainingDiverged(
-            f"NaN or inf in training of {self.task.name} region "
+            f"NaN or inf in training of {self.task.name} {self.what} "
             f"{self.task.region_order[self.region]!r} at step {self.step} (seed {self.seeds[m]})"
         )
         for controller in self.controllers:
