@@ -127,9 +127,12 @@ def _sections(
     skipped = list(got.skipped)
     sections: list[str] = []
     figures: list[Path] = []
+    learned = sorted(set(table.loc[table["_kind"] != "tabular", "task"].astype(str)))
+    # Figure 6 of every learned task, rendered at once (one child process for all)
+    pictures = report_env.scenes({t: figures_dir / f"{slug(t)}_scene.png" for t in learned})
     for task, rows in table.groupby("task", sort=True):
         try:
-            lines, drawn = _task_section(str(task), rows, got, figures_dir)
+            lines, drawn = _task_section(str(task), rows, got, figures_dir, pictures)
         except DATA_ERRORS as exc:
             why = f"its task could not be reported ({type(exc).__name__}: {exc})"
             skipped += [Skipped(path, why) for path in rows["_shown"]]
@@ -193,7 +196,7 @@ def _csv_text(public: pd.DataFrame) -> str:
 
 
 def _task_section(
-    task: str, rows: pd.DataFrame, got: Collected, figures: Path
+    task: str, rows: pd.DataFrame, got: Collected, figures: Path, pictures: dict
 ) -> tuple[list[str], list[Path]]:
     if rows["_kind"].iloc[0] == "tabular":
         # Tabular runs are exact and seed-free: the mean over seeds is the value.
@@ -201,7 +204,7 @@ def _task_section(
         per_config = rows.groupby("configuration", sort=False)[metric_columns].mean()
         lines = [markdown_table(per_config.reset_index(), TABULAR_COLUMNS), ""]
         return lines + _best_sweep_points(rows), []
-    return _env_section(task, rows, got, figures)
+    return _env_section(task, rows, got, figures, pictures[task])
 
 
 def vf_distance_tables(sweep: Path) -> dict[Path, pd.DataFrame]:
@@ -242,7 +245,7 @@ def env_runs(rows: pd.DataFrame, got: Collected) -> list[report_env.Run]:
 
 
 def _env_section(
-    task: str, rows: pd.DataFrame, got: Collected, figures: Path
+    task: str, rows: pd.DataFrame, got: Collected, figures: Path, scene: tuple
 ) -> tuple[list[str], list[Path]]:
     runs = env_runs(rows, got)
     loaded = registry.task(task)
@@ -259,7 +262,7 @@ def _env_section(
         calibration_seeds=calibration,
         step_scale=loaded.paper_steps_per_step,
     )
-    picture, why = report_env.scene(task, figures / f"{slug(task)}_scene.png")
+    picture, why = scene  # its Figure 6, or why there is none
     if picture is None:
         print(escape.line(why))
         lines.append(f"({escape.markdown(why)})")

@@ -812,39 +812,57 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import btbench.tasks
 from btbench import registry
-task = registry.task(sys.argv[1])
-env = gym.make(task.env_id, render_mode="rgb_array", **task.env_kwargs)
-env.reset(seed=0)
-plt.imsave(sys.argv[2], env.render())
+for name, out in zip(sys.argv[1::2], sys.argv[2::2]):
+    try:
+        task = registry.task(name)
+        env = gym.make(task.env_id, render_mode="rgb_array", **task.env_kwargs)
+        env.reset(seed=0)
+        plt.imsave(out, env.render())
+        env.close()
+    except Exception as exc:
+        print(f"{name}: {type(exc).__name__}: {exc}".replace("\\n", " "), file=sys.stderr)
 """
 
 
 def scene(task: str, path: Path) -> tuple[Path | None, str]:
-    """Figure 6: a picture of the scene, where offscreen rendering works; else why not.
+    """Figure 6: a picture of the scene, where offscreen rendering works; else why not."""
+    return scenes({task: path})[task]
+
+
+def scenes(paths: dict[str, Path]) -> dict[str, tuple[Path | None, str]]:
+    """Pictures of the scenes of several tasks (task -> where), rendered in one child process
+    (one interpreter start for all); per task its picture or why there is none.
 
     Rendered in a child process: MuJoCo picks its GL backend at import, and a failed GL start
     must not take the report down. The child runs isolated (`python -I`: neither the working
-    directory nor PYTHON* variables reach its imports) in an empty folder of its own; its
-    picture is written to `path` (whose folder must exist) through `safe_write`."""
+    directory nor PYTHON* variables reach its imports) in an empty folder of its own; each
+    picture is written to its path (whose folder must exist) through `safe_write`."""
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    out: dict[str, tuple[Path | None, str]] = {}
     with tempfile.TemporaryDirectory(prefix="btbench-scene-") as here:
-        picture = Path(here) / "scene.png"
+        pictures = {task: Path(here) / f"scene-{k}.png" for k, task in enumerate(paths)}
+        argv = [str(x) for task, picture in pictures.items() for x in (task, picture)]
         try:
             result = subprocess.run(
-                [sys.executable, "-I", "-c", SCENE_SCRIPT, task, str(picture)],
+                [sys.executable, "-I", "-c", SCENE_SCRIPT, *argv],
                 cwd=here,
                 capture_output=True,
                 text=True,
                 env=env,
-                timeout=120,
+                timeout=120 * max(len(paths), 1),
             )
+            errors = result.stderr.strip().splitlines() or ["unknown error"]
         except (OSError, subprocess.TimeoutExpired) as exc:
-            return None, f"scene picture skipped: offscreen rendering failed ({exc})"
-        if result.returncode != 0 or not picture.is_file():
-            last = (result.stderr.strip().splitlines() or ["unknown error"])[-1]
-            return None, f"scene picture skipped: offscreen rendering failed ({last[:160]})"
-        safe_write.write_bytes(path, picture.read_bytes())
-    return path, ""
+            errors = [str(exc)]
+        for task, picture in pictures.items():
+            if picture.is_file():
+                safe_write.write_bytes(paths[task], picture.read_bytes())
+                out[task] = paths[task], ""
+                continue
+            mine = [e for e in errors if e.startswith(f"{task}: ")] or errors[-1:]
+            why = mine[-1].removeprefix(f"{task}: ")[:160]
+            out[task] = None, f"scene picture skipped: offscreen rendering failed ({why})"
+    return out
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:

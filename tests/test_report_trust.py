@@ -480,3 +480,15 @@ def test_a_tiers_purpose_is_printed_under_the_title(sweep):
     (sweep / "sweep.json").write_text(json.dumps(info))
     markdown = report.write(sweep).markdown.read_text()
     assert "Tier smoke:" not in markdown and "purpose is not a string" in markdown
+
+
+def test_the_scenes_of_a_report_render_in_one_child_and_each_failure_is_its_own(tmp_path):
+    from btbench.report_env import scenes
+
+    wanted = {"pushbox": tmp_path / "a.png", "no-such-task": tmp_path / "b.png"}
+    got = scenes(wanted)
+    picture, why = got["no-such-task"]
+    assert picture is None and not wanted["no-such-task"].exists()
+    assert why.startswith("scene picture skipped") and "no-such-task" in why
+    picture, why = got["pushbox"]  # drawn wherever offscreen rendering works
+    assert (picture == wanted["pushbox"] and picture.stat().st_size > 0) or "skipped" in why
