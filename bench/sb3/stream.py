@@ -164,7 +164,9 @@ class SharedStream:
         store_t = {b: _Transitions() for b in transits}
         for t in range(n_steps):
             obs = self.obs
-            region = np.where(self._transit < 0, self._region, -2)  # -2: a transition acts
+            region = self._region
+            if transits:  # -2: a transition controller acts there
+                region = np.where(self._transit < 0, region, -2)
             actions = np.zeros((self.n, *self.core.action_space.shape), dtype=np.float32)
             acted, acted_t = {}, {}
             for b, controller in transits.items():
