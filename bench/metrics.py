@@ -55,7 +55,14 @@ def bootstrap_ci(
     low, high = interval("BCa")
     if not (np.isfinite(low) and np.isfinite(high)):  # BCa undefined (e.g. a jackknife tie)
         low, high = interval("percentile")
-    return float(low), float(high)
+    scale = float(np.abs(values).max())
+    return _zero_if_rounding(float(low), scale), _zero_if_rounding(float(high), scale)
+
+
+def _zero_if_rounding(x: float, scale: float) -> float:
+    """0 for an interval end that is 0 up to float rounding at the data's scale (a resample
+    whose values cancel, e.g. 0.1 + 0.2 - 0.3, has the mean 5.6e-18, not 0)."""
+    return 0.0 if abs(x) <= 1e-12 * scale else x
 
 
 def stratified_bootstrap_ci(

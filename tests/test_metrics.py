@@ -68,6 +68,16 @@ def test_bootstrap_interval_of_three_seeds_is_their_range():
     assert metrics.bootstrap_ci(np.array([7.0])) == (7.0, 7.0)
 
 
+def test_bootstrap_interval_end_that_is_zero_up_to_rounding_is_zero():
+    # The resamples whose values cancel (0.1 + 0.2 - 0.7 + ...) have a mean of about 1e-17 in
+    # floats: a report printed "+1.24e-17" as an interval end. It is 0.
+    d = np.array([-0.7, -0.3, 0.1, -0.7, 0.0, 0.0, 0.2, 0.0])
+    low, high = metrics.bootstrap_ci(d, reps=999)
+    assert high == 0.0 and low == pytest.approx(-0.4625)
+    # A small end that is not rounding stays.
+    assert metrics.bootstrap_ci(d * 1e-20, reps=999)[0] == pytest.approx(-0.4625e-20)
+
+
 def test_bootstrap_interval_covers_the_mean_and_narrows_with_more_runs():
     rng = np.random.default_rng(0)
     few, many = rng.normal(0.0, 1.0, 10), rng.normal(0.0, 1.0, 400)
