@@ -5,9 +5,10 @@ VENV ?= .venv
 PYTHON ?= python3
 BIN := $(VENV)/bin
 # Exact suites (compared at their one tier, smoke), then learned suites with a committed
-# results/reference/SUITE-TIER (none at the nightly tier yet: issue 22 commits them).
+# results/reference/SUITE-TIER at 10 report seeds (issue 22 commits them; pushbox-v1's nightly
+# tier takes about 6 h on 2 cores).
 EXACT_SUITES ?= gridrooms
-SUITES ?=
+SUITES ?= pushbox-v1
 TIER ?= nightly
 
 .PHONY: env run test lint nightly paper tex
