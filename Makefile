@@ -27,8 +27,8 @@ lint: env
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-test: lint  # the default test run, about 9 min on 2 cores
-	$(BIN)/python -m pytest
+test: lint  # the default test run on every CPU (pytest-xdist, one test file per worker)
+	$(BIN)/python -m pytest -n auto --dist loadfile --no-loadscope-reorder
 
 nightly: env  # run, report and compare each suite against results/reference/SUITE-TIER
 	$(BIN)/btbench nightly $(EXACT_SUITES) --tier smoke

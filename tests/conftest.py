@@ -52,3 +52,25 @@ def plugin_package(tmp_path) -> Callable[..., dict]:
         return {**os.environ, "PYTHONPATH": str(site)}
 
     return make
+
+
+# `make test` runs one test file per pytest-xdist worker (--dist loadfile), in this order (with
+# --no-loadscope-reorder): the longest files first, so that no worker draws one when the others
+# are nearly done. Seconds per file in a 2-worker run on 2 cores (2026-12-20) in the comments.
+LONGEST_FIRST = (
+    "test_pointmaze.py",  # 160
+    "test_sac.py",  # 144
+    "test_given_values.py",  # 73
+    "test_cli.py",  # 64
+    "test_check_method.py",  # 60
+    "test_metaworld.py",  # 59
+    "test_paper.py",  # 57
+    "test_snapshot.py",  # 54
+    "test_compare.py",  # 52
+    "test_sb3.py",  # 47
+)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable within a file

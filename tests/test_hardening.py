@@ -414,8 +414,11 @@ def test_a_signal_stops_a_parallel_sweep_and_a_rerun_completes_it(
     assert "runs finished" in last and "rerun the same command to resume" in last
     assert 2 <= len(complete_runs(out)) < RUNS
     for folder in out.glob("*/*/seed-*"):  # the runs in flight stay unfinished, none failed
-        status = read_manifest(folder)["status"]
-        assert status == ("running" if folder.name.endswith(".partial") else "complete")
+        manifest = read_manifest(folder)
+        if folder.name.endswith(".partial"):  # no manifest yet: stopped as it made the folder
+            assert manifest is None or manifest["status"] == "running"
+        else:
+            assert manifest["status"] == "complete"
     assert main(["run", str(path), "--out", str(out), "--workers", "2"]) == 0
     assert len(complete_runs(out)) == RUNS and not list(out.rglob("*.partial"))
     resumed = _tables(out)

@@ -19,6 +19,7 @@ from btbench.tasks.pointmaze.env import (
     MazeMap,
     PointMazeRoomsEnv,
     goal_position,
+    physics_step,
     position,
 )
 
@@ -34,6 +35,26 @@ def test_the_env_passes_gymnasiums_checker(name):
 def test_an_unknown_layout_is_one_clear_error():
     with pytest.raises(Exception, match="unknown pointmaze layout 'nope'; one of"):
         registry.task("pointmaze:nope")
+
+
+def test_the_lean_physics_step_is_pointenvs_step_bit_for_bit():
+    """env.physics_step against gymnasium-robotics' own PointEnv.step, from the same state, on
+    actions that drive the ball into walls and over the speed limit."""
+    ours, theirs = (PointMazeRoomsEnv("rooms").raw.point_env for _ in range(2))
+    for env in (ours, theirs):
+        env.reset(seed=3)
+    rng = np.random.default_rng(1)
+    clipped = touching = 0
+    for t in range(2000):
+        push = np.sign(np.sin([t / 97.0, t / 61.0]))  # long pushes: fast, and into walls
+        action = np.clip(push + rng.normal(0, 0.3, 2), -1.0, 1.0)
+        physics_step(ours.model, ours.data, action)
+        theirs.step(action)
+        clipped += np.abs(theirs.data.qvel).max() > 5.0
+        touching += theirs.data.ncon > 1  # the floor, and a wall
+        for name in ("qpos", "qvel", "qacc_warmstart", "ctrl", "time"):
+            np.testing.assert_array_equal(getattr(ours.data, name), getattr(theirs.data, name))
+    assert clipped > 0 and touching > 0  # the speed limit and the walls both came into play
 
 
 @pytest.mark.parametrize("name", ["rooms", "fig1-mix"])

@@ -1,6 +1,7 @@
 """The SAC learner: its soft value estimate, its replay writes, and the algorithm switch."""
 
 import shutil
+from copy import deepcopy
 
 import gymnasium as gym
 import numpy as np
@@ -98,7 +99,7 @@ def test_gradient_steps_match_sb3_sac_train_on_the_same_minibatches(ent_coef, ra
         learning_starts=0,
         seed=seed,
         device="cpu",
-        **(SAC_DEFAULTS | sac),
+        **deepcopy(SAC_DEFAULTS | sac),  # SB3 writes into policy_kwargs
     )
     reference.set_logger(configure(None, [""]))
     ours.store(rows)

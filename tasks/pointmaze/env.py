@@ -293,8 +293,9 @@ class PointMazeRoomsEnv(gym.Env):
 
     def step(self, action: np.ndarray):
         action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        point = self.raw.point_env
         for _ in range(self.config.action_repeat):
-            self.raw.point_env.step(action)
+            physics_step(point.model, point.data, action)
         self.steps += 1
         xy = self.raw.point_env.data.qpos[:2]
         in_last = self.maze.room_at(xy[None])[0] == self.maze.n_rooms
@@ -312,10 +313,22 @@ class PointMazeRoomsEnv(gym.Env):
         self.raw.close()
 
 
+def physics_step(model: mujoco.MjModel, data: mujoco.MjData, action: np.ndarray) -> None:
+    """One step of gymnasium-robotics' `PointEnv.step` on an action already in [-1, 1], the same
+    MuJoCo calls in the same order (so the same bits: tests/test_pointmaze.py) without its
+    Python around them (a third of a smoke run's time): the velocity clipped at TOP_SPEED and
+    the state made current, the control set, one physics step, the post-constraint forces."""
+    np.clip(data.qvel, -TOP_SPEED, TOP_SPEED, out=data.qvel)
+    mujoco.mj_forward(model, data)
+    data.ctrl[:] = action
+    mujoco.mj_step(model, data)
+    mujoco.mj_rnePostConstraint(model, data)
+
+
 def _twin(env: PointMazeRoomsEnv) -> PointMazeRoomsEnv:
     """Another env on the same compiled MuJoCo model, with MuJoCo data, start arrays and a random
     stream of its own (compiling a maze takes about 0.15 s; a copy, even `copy.deepcopy`, goes
-    through gymnasium's EzPickle, which compiles it again). It steps by PointEnv's own code."""
+    through gymnasium's EzPickle, which compiles it again)."""
     point = object.__new__(type(env.raw.point_env))
     point.__dict__ = dict(env.raw.point_env.__dict__)
     point.data = mujoco.MjData(point.model)
