@@ -94,9 +94,13 @@ class MazeMap:
     def room_at(self, xy: np.ndarray) -> np.ndarray:
         """(N,) room number under positions (N, 2); walls (never reached by the ball's centre)
         read as 0."""
-        height, width = self.shape
-        col = np.clip(np.floor(xy[:, 0] + width / 2.0).astype(np.int64), 0, width - 1)
-        row = np.clip(np.floor(height / 2.0 - xy[:, 1]).astype(np.int64), 0, height - 1)
+        height, width = self.shape  # np.clip's checks cost more than the rest: a clamp by hand
+        col = np.minimum(
+            np.maximum(np.floor(xy[:, 0] + width / 2.0).astype(np.int64), 0), width - 1
+        )
+        row = np.minimum(
+            np.maximum(np.floor(height / 2.0 - xy[:, 1]).astype(np.int64), 0), height - 1
+        )
         return self.room[row, col]
 
     @cached_property
@@ -318,7 +322,8 @@ def physics_step(model: mujoco.MjModel, data: mujoco.MjData, action: np.ndarray)
     MuJoCo calls in the same order (so the same bits: tests/test_pointmaze.py) without its
     Python around them (a third of a smoke run's time): the velocity clipped at TOP_SPEED and
     the state made current, the control set, one physics step, the post-constraint forces."""
-    np.clip(data.qvel, -TOP_SPEED, TOP_SPEED, out=data.qvel)
+    qvel = data.qvel  # clipped by two ufuncs: np.clip's bits for a fraction of its time
+    np.minimum(np.maximum(qvel, -TOP_SPEED, out=qvel), TOP_SPEED, out=qvel)
     mujoco.mj_forward(model, data)
     data.ctrl[:] = action
     mujoco.mj_step(model, data)
