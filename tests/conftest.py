@@ -60,6 +60,7 @@ def plugin_package(tmp_path) -> Callable[..., dict]:
 LONGEST_FIRST = (
     "test_pointmaze.py",  # 160
     "test_sac.py",  # 144
+    "test_ray.py",  # 105 (CI; Ray is optional)
     "test_given_values.py",  # 73
     "test_cli.py",  # 64
     "test_check_method.py",  # 60
