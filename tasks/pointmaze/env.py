@@ -320,8 +320,9 @@ class PointMazeRoomsEnv(gym.Env):
 def physics_step(model: mujoco.MjModel, data: mujoco.MjData, action: np.ndarray) -> None:
     """One step of gymnasium-robotics' `PointEnv.step` on an action already in [-1, 1], the same
     MuJoCo calls in the same order (so the same bits: tests/test_pointmaze.py) without its
-    Python around them (a third of a smoke run's time): the velocity clipped at TOP_SPEED and
-    the state made current, the control set, one physics step, the post-constraint forces."""
+    Python around them (PointEnv.step took a third of a smoke run, this takes about half of
+    that): the velocity clipped at TOP_SPEED and the state made current, the control set, one
+    physics step, the post-constraint forces."""
     qvel = data.qvel  # clipped by two ufuncs: np.clip's bits for a fraction of its time
     np.minimum(np.maximum(qvel, -TOP_SPEED, out=qvel), TOP_SPEED, out=qvel)
     mujoco.mj_forward(model, data)
