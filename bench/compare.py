@@ -170,13 +170,13 @@ def _verdict(ref, metric, sides, seeds, alpha, threshold, inner: str, what: str)
     rise, fall = low > threshold, high < -threshold
     worse, better = (rise, fall) if metric == VF else (fall, rise)
     verdict = REGRESSION if worse else IMPROVEMENT if better else SAME
-    test = (
+    means = [float(np.mean([v.mean() for v in side])) for side in sides]
+    test = (  # Delta as measured; the bootstrap gives its bounds (its draws centre near it)
         f"paired hierarchical bootstrap (seeds, then {inner}), Delta "
-        f"{float(delta.mean()):+.4g}, one-sided {1 - alpha:.0%} bounds [{low:+.4g}, "
+        f"{means[1] - means[0]:+.4g}, one-sided {1 - alpha:.0%} bounds [{low:+.4g}, "
         f"{high:+.4g}] against the minimum effect {threshold:g}; {len(seeds)} seeds "
         f"{seeds}, {what}"
     )
-    means = [float(np.mean([v.mean() for v in side])) for side in sides]
     return Verdict(*_label(ref), metric, means[0], means[1], verdict, test)
 
 

@@ -42,6 +42,7 @@ def test_a_reference_against_itself_has_no_regression(tmp_path, capsys):
     # 8 configurations x (success rate, reward), and the VF distance of the 7 that are not single
     assert len(verdict["verdicts"]) == 8 * 2 + 7
     assert {v["verdict"] for v in verdict["verdicts"]} == {"no detectable change"}
+    assert all("Delta +0, " in v["test"] for v in verdict["verdicts"])  # as measured: none
     assert "0 regression(s) in 23 verdicts" in out
 
 
@@ -64,6 +65,7 @@ def test_successes_lowered_by_10_points_in_one_configuration_are_a_regression(tm
     ]
     assert "regression: metaworld-push / Local + Degraded / success rate" in err
     assert "3 seeds [0, 1, 2], episodes 1500 vs 1500" in regressions[0]["test"]
+    assert "Delta -0.1, " in regressions[0]["test"]  # 10 points, as lowered
 
 
 def test_value_estimates_moved_away_from_singles_are_a_vf_regression(tmp_path, capsys):
