@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from btbench import check, registry
+from btbench import check, registry, report_env
 from btbench.cli import main
 from btbench.storage import complete_runs
 from btbench.tasks.pointmaze.env import (
@@ -160,7 +160,7 @@ def test_a_waypoint_controller_solves_every_layout_within_the_time_limit(name):
     assert (progress > 0).all()  # the region rewards pay for moving toward the exits
 
 
-def test_the_smoke_tier_of_the_pointmaze_suite_end_to_end(tmp_path):
+def test_the_smoke_tier_of_the_pointmaze_suite_end_to_end(tmp_path, monkeypatch):
     out = tmp_path / "pm"
     assert main(["run", "pointmaze", "--tier", "smoke", "--out", str(out), "--workers", "2"]) == 0
     assert len(complete_runs(out)) == 4 * 8
@@ -176,7 +176,10 @@ def test_the_smoke_tier_of_the_pointmaze_suite_end_to_end(tmp_path):
     script = Path(__file__).resolve().parents[1] / "results" / "copy_sweep.py"
     subprocess.run([sys.executable, str(script), str(out), str(copy)], check=True)
     assert not list(copy.rglob("probes.parquet")) and list(copy.rglob("vf_distance.parquet"))
-    # One task's runs re-reported (a whole second report would double the test's time).
+    # One task's runs re-reported (a whole second report would double the test's time), its
+    # tables only: the figures and the scene picture (a child process) were drawn above.
+    monkeypatch.setattr(report_env, "draw", lambda *args, **kwargs: [])
+    monkeypatch.setattr(report_env, "scenes", lambda paths: {t: (None, "") for t in paths})
     one = "pointmaze_fig1-a"
     assert main(["report", str(out / one), "--out", str(tmp_path / "a")]) == 0
     assert main(["report", str(copy / one), "--out", str(tmp_path / "b")]) == 0
