@@ -214,3 +214,11 @@ def test_smoke_tier_end_to_end_is_deterministic(tmp_path):
     assert "unequal" not in report
     for figure in ("pushbox_training.png", "pushbox_success.png", "pushbox_vf_distance.png"):
         assert (tmp_path / "first" / "figures" / figure).exists()
+
+
+def test_a_learner_leaves_no_log_folder_behind(tmp_path, monkeypatch):
+    # SB3's configure(None, ...) makes tempdir/SB3-<time> per call: one per learner of a sweep.
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
+    core = TASK.make_batch(2)
+    PPOController(core.observation_space, core.action_space, {}, seed=0)
+    assert not list(tmp_path.glob("SB3-*"))

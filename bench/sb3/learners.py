@@ -26,7 +26,7 @@ import numpy as np
 import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F  # noqa: N812
 
@@ -225,7 +225,8 @@ class PPOController:
             verbose=0,
             **params,
         )
-        self.model.set_logger(configure(None, [""]))
+        # configure(None, ...) would leave an empty tempdir/SB3-<time> folder per learner.
+        self.model.set_logger(Logger(folder=None, output_formats=[]))
         self._low, self._high = action_space.low, action_space.high
         self.updates = 0
         self._matrices: th.Tensor | None = None  # gSDE: one exploration matrix per stream env
