@@ -129,8 +129,12 @@ def _sb3_group(
 
 
 # Imported by the sweep's process before it forks the runs (so each run does not import them
-# again); a tabular suite never loads torch.
-_PRELOAD = {"tabular": ["btbench.tabular.run"], "sb3": ["torch", "btbench.sb3.run"]}
+# again); a tabular suite never loads torch. torch._dynamo is what a run's first Adam optimizer
+# imports (about 2 s, once per worker otherwise).
+_PRELOAD = {
+    "tabular": ["btbench.tabular.run"],
+    "sb3": ["torch", "torch._dynamo", "btbench.sb3.run"],
+}
 BACKENDS: dict[str, Callable[[Any, Any, Cell, Path, bool], dict[str, Any]]] = {
     "tabular": _tabular,
     "sb3": _sb3,
