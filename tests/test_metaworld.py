@@ -5,6 +5,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from metaworld.sawyer_xyz_env import SawyerXYZEnv
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from btbench import check, registry
@@ -119,6 +120,31 @@ def test_same_seed_same_episode_and_fresh_layouts_per_reset():
         assert np.array_equal(obs, batch_obs[0]) and reward == batch_reward[0]
     layouts = {tuple(env.reset()[0][4:7].round(4)) for _ in range(5)}  # no seed: fresh layouts
     assert len(layouts) == 5
+
+
+@pytest.mark.parametrize("env_name", ["push-v3", "pick-place-v3"])
+def test_the_fast_contact_check_is_metaworlds_bit_for_bit(env_name):
+    """The adapter's `touching_object` against metaworld's own along the expert's grasps and
+    pushes (noisy on odd seeds): the same answer at every step, both answers met, and the same
+    episodes as an env that keeps metaworld's check."""
+    env, plain, expert = MetaWorldEnv(env_name), MetaWorldEnv(env_name), Expert(env_name)
+    del plain.raw.touching_object  # back to SawyerXYZEnv's method
+    noise, answers = np.random.default_rng(0), []
+    for seed in range(4):
+        obs, _ = env.reset(seed=seed)
+        assert np.array_equal(obs, plain.reset(seed=seed)[0])
+        for _ in range(120):
+            object_id = env.raw._get_id_main_object()
+            ours = env.raw.touching_object(object_id)
+            assert ours == SawyerXYZEnv.touching_object(env.raw, object_id)
+            answers.append(ours)
+            action = expert(obs[None])[0] + (seed % 2) * noise.normal(0.0, 0.3, 4)
+            obs, reward, terminated, truncated, _ = env.step(action)
+            plain_obs, plain_reward, *_ = plain.step(action)
+            assert np.array_equal(obs, plain_obs) and reward == plain_reward
+            if terminated or truncated:
+                break
+    assert any(answers) and not all(answers)
 
 
 def test_observation_space_has_goal_bounds_and_contains_every_observation():

@@ -12,11 +12,17 @@ What this adapter changes about metaworld 3.1.1 (LIBRARY-FACTS, Meta-World), and
   ("accumulated reward"); `info["progress"]` is its change divided by 10 (a potential-based
   progress term, the counterpart of push-box's Delta_dist) and `info["reach_progress"]` the
   decrease of the tool-centre-to-object distance divided by its start value, for the region
-  rewards.
+  rewards;
+- speed: the gripper-contact check of the v3 rewards (`touching_object`, in push, pick-place
+  and 12 more) loops in Python over every contact of the step, twice: about 670 us of a push-v3
+  step's 1.4 ms. `MetaWorldEnv` replaces it by `touching_object` below, which picks the same
+  contacts with array masks and sums their forces in the same order, so its answer is the same
+  bit for bit (tests/test_metaworld.py) at about 50 us.
 """
 
 from __future__ import annotations
 
+import types
 import warnings
 from dataclasses import dataclass
 from typing import Any
@@ -70,6 +76,24 @@ def _make_raw(name: str, render_mode: str | None = None) -> Any:
     return env
 
 
+def touching_object(env: Any, object_geom_id: int) -> bool:
+    """metaworld 3.1.1's `SawyerXYZEnv.touching_object`: both gripper pads push on the object
+    (positive summed contact force on each), with its contacts picked by masks over the contact
+    arrays instead of a Python loop over every contact. The forces of each pad are summed as
+    metaworld sums them (Python `sum` over the same contacts in the same order), so the
+    answer is the same bit for bit."""
+    data = env.data
+    contact = data.contact
+    geom1, geom2 = contact.geom1, contact.geom2
+    on_object = (geom1 == object_geom_id) | (geom2 == object_geom_id)
+    forces = []
+    for pad in ("leftpad_geom", "rightpad_geom"):
+        pad_id = data.geom(pad).id
+        picked = np.flatnonzero(on_object & ((geom1 == pad_id) | (geom2 == pad_id)))
+        forces.append(sum(data.efc_force[contact.efc_address[i]] for i in picked))
+    return forces[0] > 0 and forces[1] > 0
+
+
 class MetaWorldEnv(gym.Env):
     """`btbench/MetaWorld-v0`: a v3 env with reproducible fresh layouts, success termination
     and a time limit. Exposes `model`, `data` and `frame_skip` like gymnasium's MujocoEnv."""
@@ -86,6 +110,7 @@ class MetaWorldEnv(gym.Env):
         self.config = config
         self.render_mode = render_mode
         self.raw = _make_raw(env_name, render_mode)
+        self.raw.touching_object = types.MethodType(touching_object, self.raw)
         self.model, self.data = self.raw.model, self.raw.data
         self.frame_skip = self.raw.frame_skip
         space = self.raw.sawyer_observation_space  # the declared space's goal bounds are empty

@@ -4,7 +4,9 @@ adapter's (MetaWorldEnv, and MetaWorldBatch as the training stream uses it) on t
 and episode lengths (7 rounds, each timing all three paths in a rotated order: the best rate
 of each, and the overhead as the median over rounds of each round's own ratio to raw, which a
 drift of the machine's speed between rounds does not bias), and the training throughput at the
-`metaworld` suite's nightly settings."""
+`metaworld` suite's nightly settings. The raw env keeps metaworld's own gripper-contact check;
+the adapter's faster one (btbench.tasks.metaworld.env.touching_object) makes its overhead
+negative."""
 
 import time
 
