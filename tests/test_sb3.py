@@ -2,7 +2,9 @@
 and the push-box suite's smoke tier end to end."""
 
 import dataclasses
+import gc
 import json
+import weakref
 
 import numpy as np
 import pandas as pd
@@ -222,3 +224,24 @@ def test_a_learner_leaves_no_log_folder_behind(tmp_path, monkeypatch):
     core = TASK.make_batch(2)
     PPOController(core.observation_space, core.action_space, {}, seed=0)
     assert not list(tmp_path.glob("SB3-*"))
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["metaworld-push", "metaworld-pick-place", "pushbox-v1", "pushbox-gates", "pointmaze:rooms"],
+)
+def test_a_batched_core_is_freed_by_reference_counting(name):
+    """A core dropped is freed at once, without the cyclic collector: an evaluation builds one
+    core per seed, and a Meta-World core of 32 envs left for the collector held about 650 MB
+    (a worker was killed for memory after 10 seeds). The envs must be no reference cycle."""
+    core = registry.task(name).make_batch(2)
+    core.reset(np.arange(2), [0, 1])
+    core.step(np.zeros((2, *core.action_space.shape), dtype=np.float32))
+    envs = getattr(core, "envs", [core])
+    envs = [weakref.ref(e) for env in envs for e in (env, getattr(env, "raw", env))]
+    gc.disable()
+    try:
+        del core
+        assert [env() for env in envs] == [None] * len(envs)
+    finally:
+        gc.enable()

@@ -22,8 +22,9 @@ What this adapter changes about metaworld 3.1.1 (LIBRARY-FACTS, Meta-World), and
 
 from __future__ import annotations
 
-import types
+import functools
 import warnings
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
@@ -110,7 +111,9 @@ class MetaWorldEnv(gym.Env):
         self.config = config
         self.render_mode = render_mode
         self.raw = _make_raw(env_name, render_mode)
-        self.raw.touching_object = types.MethodType(touching_object, self.raw)
+        # Bound through a weak proxy: a bound method would make the env a reference cycle,
+        # which only the cyclic collector frees (about 20 MB an env left behind each time).
+        self.raw.touching_object = functools.partial(touching_object, weakref.proxy(self.raw))
         self.model, self.data = self.raw.model, self.raw.data
         self.frame_skip = self.raw.frame_skip
         space = self.raw.sawyer_observation_space  # the declared space's goal bounds are empty
