@@ -237,11 +237,14 @@ def test_a_batched_core_is_freed_by_reference_counting(name):
     core = registry.task(name).make_batch(2)
     core.reset(np.arange(2), [0, 1])
     core.step(np.zeros((2, *core.action_space.shape), dtype=np.float32))
-    envs = getattr(core, "envs", [core])
-    envs = [weakref.ref(e) for env in envs for e in (env, getattr(env, "raw", env))]
+    refs = [
+        weakref.ref(e)
+        for env in getattr(core, "envs", [core])
+        for e in (env, getattr(env, "raw", env))
+    ]
     gc.disable()
     try:
         del core
-        assert [env() for env in envs] == [None] * len(envs)
+        assert [ref() for ref in refs] == [None] * len(refs)
     finally:
         gc.enable()
