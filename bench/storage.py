@@ -112,8 +112,11 @@ def is_complete(run_dir: Path) -> bool:
 
 
 def complete_runs(root: Path) -> list[Path]:
-    """Finished run folders at or below `root`, in a stable order."""
-    return sorted(p.parent for p in Path(root).rglob(MANIFEST) if is_complete(p.parent))
+    """Finished run folders at or below `root`, in a stable order. Safe on a live sweep folder:
+    os.walk skips a folder renamed or removed while it is read (a `.partial` being finished),
+    where Path.rglob raises FileNotFoundError."""
+    found = (Path(d) for d, _, files in os.walk(root) if MANIFEST in files)
+    return sorted(d for d in found if is_complete(d))
 
 
 class RunWriter:
