@@ -109,9 +109,9 @@ def main() -> None:
     for name in LAYOUTS:
         h = headroom(name)
         print(
-            f"{name:<9} {h['doors']:>5} {h['starts']:>6} {h['best m']:>7.2f} {h['nearest m']:>10.2f}"
-            f" {h['excess m']:>9.2f} {h['excess %']:>9.1f} {h['starts worse']:>13} "
-            f"{h['max excess m']:>6.2f}"
+            f"{name:<9} {h['doors']:>5} {h['starts']:>6} {h['best m']:>7.2f}"
+            f" {h['nearest m']:>10.2f} {h['excess m']:>9.2f} {h['excess %']:>9.1f}"
+            f" {h['starts worse']:>13} {h['max excess m']:>6.2f}"
         )
 
 
