@@ -1,9 +1,10 @@
 """Contrasts of a committed reference whose run folders were not kept (issue 21).
 
-The push-box references (pushbox-nightly, pushbox-paper, pushbox-paper-pi-e, pushbox-sac-nightly,
-pushbox-gates-nightly, pushbox-gates-manual-nightly) were made on machines whose run folders
-are gone; what remains of each run is its row in `report.csv` (per seed: success rate, mean
-accumulated reward, total env steps, method, parameters, given, algorithm, tier). This script
+The push-box references (pushbox-nightly, pushbox-paper, pushbox-paper-pi-e, pushbox-gates-nightly,
+pushbox-gates-manual-nightly; pushbox-sac-nightly until its 10-seed rerun) were made on
+machines whose run folders are gone; what remains of each run is its row in `report.csv` (per
+seed: success rate, mean accumulated reward, total env steps, method, parameters, given,
+algorithm, tier). This script
 applies the task's contrast rules (btbench.contrasts) to those rows, paired by seed only (the
 per-episode tables, which would pair evaluation layouts too, are not there), and writes
 `contrasts.md` beside the report (and as the last section of its `report.md`, marked as added
