@@ -45,9 +45,7 @@ def distances(sources: np.ndarray, allowed: np.ndarray) -> np.ndarray:
         for a, b in MOVES:
             ii, jj = i + a, j + b
             mid = (i + int(np.sign(a)), j + int(np.sign(b)))  # a knight's move's first sub-cell
-            if not (0 <= ii < height and 0 <= jj < width) or not allowed[ii, jj]:
-                continue
-            if not allowed[mid]:
+            if not (0 <= ii < height and 0 <= jj < width) or not (allowed[ii, jj] and allowed[mid]):
                 continue
             step = metres + math.hypot(a, b) / SUBCELLS
             if step < out[ii, jj]:
@@ -56,10 +54,15 @@ def distances(sources: np.ndarray, allowed: np.ndarray) -> np.ndarray:
     return out
 
 
+def centre(i: int, j: int) -> tuple[int, int]:
+    """The sub-cell at the centre of cell (i, j)."""
+    return i * SUBCELLS + SUBCELLS // 2, j * SUBCELLS + SUBCELLS // 2
+
+
 def centres(cells: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     mask = np.zeros(shape, bool)
     for i, j in np.atleast_2d(cells):
-        mask[i * SUBCELLS + SUBCELLS // 2, j * SUBCELLS + SUBCELLS // 2] = True
+        mask[centre(i, j)] = True
     return mask
 
 
@@ -81,11 +84,10 @@ def headroom(name: str) -> dict[str, float]:
         allowed = np.kron(room == 1, fine)
         allowed[i * SUBCELLS : (i + 1) * SUBCELLS, j * SUBCELLS : (j + 1) * SUBCELLS] = True
         legs.append(distances(centres((i, j), free.shape), allowed))
-        centre = (i * SUBCELLS + SUBCELLS // 2, j * SUBCELLS + SUBCELLS // 2)
-        rests.append(sum(w * to_target[t][centre] for t, w in weights.items()))
+        rests.append(sum(w * to_target[t][centre(i, j)] for t, w in weights.items()))
     nearest, best = [], []
     for i, j in maze.cells("1"):
-        start = (i * SUBCELLS + SUBCELLS // 2, j * SUBCELLS + SUBCELLS // 2)
+        start = centre(i, j)
         to_door = np.array([leg[start] for leg in legs])
         total = to_door + np.array(rests)
         nearest.append(total[np.argmin(to_door)])
