@@ -175,13 +175,15 @@ def test_a_waypoint_controller_solves_every_layout_within_the_time_limit(name):
 def test_the_smoke_tier_of_the_pointmaze_suite_end_to_end(tmp_path, monkeypatch):
     out = tmp_path / "pm"
     assert main(["run", "pointmaze", "--tier", "smoke", "--out", str(out), "--workers", "2"]) == 0
-    assert len(complete_runs(out)) == 4 * 8
+    assert len(complete_runs(out)) == 4 * 6
     assert check.rule_gaps(out) == []  # every method's boundary rule paid a crossing
     assert main(["report", str(out)]) == 0
     text = (out / "report.md").read_text()
     for name in LAYOUT_NAMES:
         assert f"## pointmaze:{name}" in text
-    assert "CCP (SAC) eta=0.5" in text
+    # The suite's own contrast (CCP against Local), beside the default rules' VF rows.
+    assert "| CCP (SAC) | Local (SAC) | accumulated reward |" in text
+    assert "| VF (SAC) | CCP (SAC) | success % |" in text
     # What a reference keeps (results/copy_sweep.py: no raw probes, the per-layout VF distance
     # instead) reports the same tables.
     copy = tmp_path / "copy"
