@@ -1,18 +1,17 @@
 """Contrasts of a committed reference whose run folders were not kept (issue 21).
 
-The push-box references (pushbox-nightly, pushbox-paper, pushbox-paper-pi-e, pushbox-gates-nightly,
-pushbox-gates-manual-nightly; pushbox-sac-nightly until its 10-seed rerun) were made on
-machines whose run folders are gone; what remains of each run is its row in `report.csv` (per
-seed: success rate, mean accumulated reward, total env steps, method, parameters, given,
-algorithm, tier). This script
-applies the task's contrast rules (btbench.contrasts) to those rows, paired by seed only (the
-per-episode tables, which would pair evaluation layouts too, are not there), and writes
-`contrasts.md` beside the report (and as the last section of its `report.md`, marked as added
-by this script): the rows' identities (labels carry their non-default
-parameters) and the contrasts table with the same statistics as `btbench report`, with its
-forest plot (`figures/TASK_contrasts_by_seed.png`). It also
-rewrites the CSV's `folder` column, absolute paths of the machine that ran it, as the run
-folder's path relative to its sweep folder (TASK/CONFIG/seed-N).
+The push-box references (pushbox-nightly, pushbox-paper, pushbox-paper-pi-e,
+pushbox-gates-nightly, pushbox-gates-manual-nightly; pushbox-sac-nightly until its 10-seed
+rerun) were made on machines whose run folders are gone; what remains of each run is its row in
+`report.csv` (per seed: success rate, mean accumulated reward, total env steps, method,
+parameters, given, algorithm, tier). This script applies the task's contrast rules
+(btbench.contrasts) to those rows, paired by seed only (the per-episode tables, which would pair
+evaluation layouts too, are not there), and writes `contrasts.md` beside the report (and as the
+last section of its `report.md`, marked as added by this script): the rows' identities (labels
+carry their non-default parameters) and the contrasts table with the same statistics as
+`btbench report`, with its forest plot (`figures/TASK_contrasts_by_seed.png`). It also rewrites
+the CSV's `folder` column, absolute paths of the machine that ran it, as the run folder's path
+relative to its sweep folder (TASK/CONFIG/seed-N).
 
     python results/reference/csv_contrasts.py results/reference/pushbox-paper [more ...]
 """
