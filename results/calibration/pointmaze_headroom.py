@@ -66,7 +66,8 @@ def centres(cells: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return mask
 
 
-def headroom(name: str) -> dict[str, float]:
+def per_start(name: str) -> dict[tuple[int, int], tuple[float, float]]:
+    """Start cell of room 1 -> (nearest-door path, best path), metres."""
     maze = LAYOUTS[name].maze
     room = maze.room
     fine = np.ones((SUBCELLS, SUBCELLS), bool)
@@ -85,14 +86,19 @@ def headroom(name: str) -> dict[str, float]:
         allowed[i * SUBCELLS : (i + 1) * SUBCELLS, j * SUBCELLS : (j + 1) * SUBCELLS] = True
         legs.append(distances(centres((i, j), free.shape), allowed))
         rests.append(sum(w * to_target[t][centre(i, j)] for t, w in weights.items()))
-    nearest, best = [], []
+    out = {}
     for i, j in maze.cells("1"):
         start = centre(i, j)
         to_door = np.array([leg[start] for leg in legs])
         total = to_door + np.array(rests)
-        nearest.append(total[np.argmin(to_door)])
-        best.append(total.min())
-    nearest, best = np.array(nearest), np.array(best)
+        out[(int(i), int(j))] = (float(total[np.argmin(to_door)]), float(total.min()))
+    return out
+
+
+def headroom(name: str) -> dict[str, float]:
+    doors = LAYOUTS[name].maze.exits[1]
+    paths = np.array(list(per_start(name).values()))
+    nearest, best = paths[:, 0], paths[:, 1]
     excess = nearest - best
     return {
         "doors": len(doors),
