@@ -28,20 +28,11 @@ from btbench.tasks.pointmaze.env import LAYOUTS, PointMazeRoomsEnv, position
 NEAR = 0.3  # m: a probe state this close to a door's centre counts as at the door
 
 
-def door_cells(room: np.ndarray) -> list[tuple[int, int]]:
-    """Cells of room 2 next to a cell of room 1."""
-    return [
-        (int(i), int(j))
-        for i, j in np.argwhere(room == 2)
-        if 1 in (room[i, j - 1], room[i, j + 1], room[i - 1, j], room[i + 1, j])
-    ]
-
-
 def door_values(sweep: Path, name: str) -> pd.DataFrame:
     maze = LAYOUTS[name].maze
     obs = registry.task(f"pointmaze:{name}").probe_observations()
     xy = position(obs, maze)
-    doors = door_cells(maze.room)
+    doors = geometry.door_cells(maze.room)
     centres = maze.xy(np.array(doors))
     at = [np.flatnonzero(np.linalg.norm(xy - c, axis=1) < NEAR) for c in centres]
     targets = np.array(list(LAYOUTS[name].targets().values()))
@@ -68,19 +59,26 @@ def door_values(sweep: Path, name: str) -> pd.DataFrame:
 def paired_lengths(sweep: Path, name: str) -> pd.DataFrame:
     """Each evaluation episode's length beside Local's on the same start, with the start's
     nearest-door and best path lengths (m)."""
-    h = geometry.per_start(name)
+    paths = geometry.per_start(name)
+    cells = list(paths)
     env = PointMazeRoomsEnv(name)
-    cells = list(h)
+    centres = env.maze.xy(np.array(cells))
+    start_cell: dict[int, tuple[int, int]] = {}  # every configuration plays the same seeds
+
+    def cell_of(seed: int) -> tuple[int, int]:
+        if seed not in start_cell:
+            env.reset(seed=seed)
+            start = env.raw.point_env.data.qpos[:2]
+            start_cell[seed] = cells[int(np.linalg.norm(centres - start, axis=1).argmin())]
+        return start_cell[seed]
+
     rows = []
     for run in sorted((sweep / f"pointmaze_{name}").glob("*/seed-*")):
         if run.name.endswith(".partial"):
             continue
         episodes = pd.read_parquet(run / "episodes.parquet")
         for seed, length in zip(episodes["seed"], episodes["length"], strict=True):
-            env.reset(seed=int(seed))
-            start = env.raw.point_env.data.qpos[:2]
-            cell = min(cells, key=lambda c: np.linalg.norm(env.maze.xy(np.array([c]))[0] - start))
-            nearest, best = h[cell]
+            nearest, best = paths[cell_of(int(seed))]
             rows.append((run.parent.name, run.name, int(seed), int(length), nearest, best))
     d = pd.DataFrame(rows, columns=["configuration", "run", "seed", "length", "nearest", "best"])
     d["nearest is worse"] = d["nearest"] - d["best"] > 1e-9

@@ -66,6 +66,15 @@ def centres(cells: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return mask
 
 
+def door_cells(room: np.ndarray) -> list[tuple[int, int]]:
+    """The doors out of room 1: cells of room 2 next to a cell of room 1."""
+    return [
+        (int(i), int(j))
+        for i, j in np.argwhere(room == 2)
+        if 1 in (room[i, j - 1], room[i, j + 1], room[i - 1, j], room[i + 1, j])
+    ]
+
+
 def per_start(name: str) -> dict[tuple[int, int], tuple[float, float]]:
     """Start cell of room 1 -> (nearest-door path, best path), metres."""
     maze = LAYOUTS[name].maze
@@ -75,11 +84,7 @@ def per_start(name: str) -> dict[tuple[int, int], tuple[float, float]]:
     targets = {t: maze.cells(t) for t in LAYOUTS[name].targets()}
     weights = {"A": MIX_A, "B": 1 - MIX_A} if len(targets) == 2 else {t: 1.0 for t in targets}
     to_target = {t: distances(centres(c, free.shape), free) for t, c in targets.items()}
-    doors = [
-        (int(i), int(j))
-        for i, j in np.argwhere(room == 2)
-        if 1 in (room[i, j - 1], room[i, j + 1], room[i - 1, j], room[i + 1, j])
-    ]
+    doors = door_cells(room)
     legs, rests = [], []
     for i, j in doors:
         allowed = np.kron(room == 1, fine)
