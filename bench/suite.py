@@ -85,7 +85,7 @@ class Cell:
 
     def to_dict(self) -> dict[str, Any]:
         c = self.configuration
-        return {
+        out = {
             "suite": self.suite,
             "task": self.task,
             "configuration": c.name,
@@ -97,6 +97,10 @@ class Cell:
             "tier": self.tier,
             "budget": self.budget,
         }
+        revision = getattr(registry.task(self.task), "revision", 0)
+        if revision:  # a task's reward revision (EnvTask.revision); absent at 0, as before it
+            out["task_revision"] = revision
+        return out
 
 
 @dataclass(frozen=True)

@@ -147,6 +147,14 @@ class EnvTask:
     # The single policy's per-step reward (with its success and failure terms); None: the
     # core's own reward.
     training_reward: Callable[[dict[str, np.ndarray]], np.ndarray] | None = None
+    # (region, obs) -> Phi_region(obs), where a region's reward carries potential-based shaping
+    # gamma * Phi(s') - Phi(s) (Phi(s') = 0 once the region's episode ends): the region's value
+    # is then V - Phi (Ng et al. 1999), and a boundary value reads the next region's value of
+    # the unshaped reward, gamma * (V_next(s') + Phi_next(s')). None: no shaping (zero).
+    region_potential: Callable[[int, np.ndarray], np.ndarray] | None = None
+    # The reward definition's revision: part of every run's identity when not 0, so a run
+    # folder made under an earlier reward is stale, never resumed or pooled.
+    revision: int = 0
     eval_slots: int = 500  # episodes the evaluator runs at once
     # The paper's steps in one step of this task (durations are printed in the paper's steps
     # beside its Table II): 5 where an agent decides every 5 of ML-Agents' 50 Hz steps.
@@ -169,6 +177,12 @@ class EnvTask:
         for position, bt_index in enumerate(order):
             to_region[bt_index] = position
         object.__setattr__(self, "_to_region", to_region)
+
+    def potential(self, region: int, obs: np.ndarray) -> np.ndarray:
+        """(N,) Phi_region at `obs` (`region_potential`; zeros without one)."""
+        if self.region_potential is None:
+            return np.zeros(len(obs))
+        return np.asarray(self.region_potential(region, obs), dtype=np.float64)
 
     @property
     def n_regions(self) -> int:

@@ -82,6 +82,19 @@ def test_the_extended_critic_learns_the_next_regions_value_where_the_actor_reads
     assert float((extended - fitted_own).abs().mean()) > 0.5 * apart
 
 
+def test_the_next_value_at_a_crossing_adds_the_next_regions_potential(random_replay):
+    """With a shaping potential (EnvTask.region_potential), V_next is read as the next region's
+    soft value plus Phi_next there, draw for draw."""
+    plain, shaped, other = controllers_with_data(random_replay, (0, 0, 1))
+    plain.cooperate(other, eta=0.5)
+    shaped.cooperate(other, eta=0.5, potential=lambda obs: -0.1 * obs[..., 0].abs())
+    obs = th.as_tensor(np.random.default_rng(3).uniform(-1, 1, (1, 32, 8)), dtype=th.float32)
+    with th.no_grad():
+        for _ in range(3):
+            expected = plain._cooperation._next_value(obs, None) - 0.1 * obs[..., 0].abs()
+            th.testing.assert_close(shaped._cooperation._next_value(obs, None), expected)
+
+
 def test_the_next_region_still_trains_its_own_critic(random_replay):
     own, other = controllers_with_data(random_replay, (0, 1))
     own.cooperate(other, eta=0.5)

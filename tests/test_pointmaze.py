@@ -14,12 +14,13 @@ from gymnasium.utils.env_checker import check_env
 
 from btbench import check, registry, report_env
 from btbench.cli import main
-from btbench.storage import complete_runs
+from btbench.storage import complete_runs, read_manifest
 from btbench.tasks.pointmaze.env import (
     LAYOUTS,
     MazeMap,
     PointMazeRoomsEnv,
     goal_position,
+    observe,
     physics_step,
     position,
 )
@@ -135,6 +136,18 @@ def test_the_time_limit_is_twice_the_longest_path_at_top_speed():
     assert LAYOUTS["fig1-a"].time_limit == 2 * 17 * 4
 
 
+def waypoint_actions(obs: np.ndarray, maze: MazeMap) -> np.ndarray:
+    """Through the nearest door of each room, then to the target (a PD step toward it)."""
+    xy = position(obs, maze)
+    room = maze.room_at(xy)
+    way = goal_position(obs, maze)
+    for k, doors in maze.exits.items():
+        pick = room == k
+        nearest = np.linalg.norm(xy[pick, None] - doors[None], axis=2).argmin(axis=1)
+        way[pick] = doors[nearest] + np.array([0.6, 0.0])  # through the door
+    return np.clip(2.0 * (way - xy) - 3.0 * obs[:, 2:4], -1, 1).astype(np.float32)
+
+
 @pytest.mark.parametrize("name", LAYOUT_NAMES)
 def test_a_waypoint_controller_solves_every_layout_within_the_time_limit(name):
     """Through the nearest door of each room, then to the target: the tasks are solvable."""
@@ -147,15 +160,7 @@ def test_a_waypoint_controller_solves_every_layout_within_the_time_limit(name):
     progress = np.zeros(n)
     region = task.region_of(obs)
     for _ in range(core.envs[0].config.time_limit):
-        xy = position(obs, maze)
-        room = maze.room_at(xy)
-        way = goal_position(obs, maze)
-        for k, doors in maze.exits.items():
-            pick = room == k
-            nearest = np.linalg.norm(xy[pick, None] - doors[None], axis=2).argmin(axis=1)
-            way[pick] = doors[nearest] + np.array([0.6, 0.0])  # through the door
-        actions = np.clip(2.0 * (way - xy) - 3.0 * obs[:, 2:4], -1, 1).astype(np.float32)
-        obs, _, terminated, truncated, info = core.step(actions)
+        obs, _, terminated, truncated, info = core.step(waypoint_actions(obs, maze))
         live = ~done
         name_of = task.region_order
         reward = np.zeros(n)
@@ -172,11 +177,132 @@ def test_a_waypoint_controller_solves_every_layout_within_the_time_limit(name):
     assert (progress > 0).all()  # the region rewards pay for moving toward the exits
 
 
+@pytest.mark.parametrize("name", LAYOUT_NAMES)
+def test_each_regions_shaping_sums_to_minus_its_potential_at_the_entry(name):
+    """Potential-based shaping, checked on noisy waypoint episodes (wrong turns; on rooms,
+    backward crossings): over every region episode that ends by leaving the room or by success,
+    the discounted progress of the region's room is exactly -Phi(s_0), whatever the path; over a
+    whole successful episode, the single policy's `progress here` is -Phi(s_0) of the start."""
+    task = registry.task(f"pointmaze:{name}")
+    n, gamma = 12, task.gamma
+    core = task.make_batch(n)
+    maze = core.envs[0].maze
+    rng = np.random.default_rng(5)
+    obs = core.reset(np.arange(n), list(range(n)))
+    region = task.region_of(obs)
+    entry = np.array([task.potential(r, o[None])[0] for r, o in zip(region, obs, strict=True)])
+    total, discount = np.zeros(n), np.ones(n)
+    here, here_discount, start = np.zeros(n), np.ones(n), entry.copy()
+    done, checked, backward = np.zeros(n, bool), 0, 0
+    turn = np.arange(n) % 2 == 1  # these turn back now and then (backward crossings)
+    for t in range(core.envs[0].config.time_limit):
+        actions = waypoint_actions(obs, maze) + rng.normal(0.0, 0.8, (n, 2)).astype(np.float32)
+        actions[turn] *= -1.0 if t % 40 >= 28 else 1.0
+        obs, _, terminated, truncated, info = core.step(np.clip(actions, -1, 1))
+        live = ~done
+        rooms = np.clip(region + 1, 1, maze.n_rooms)  # finished slots (-1) are not read
+        progress = np.choose(rooms - 1, [info[f"progress {k}"] for k in range(1, maze.n_rooms + 1)])
+        total[live] += discount[live] * progress[live]
+        discount[live] *= gamma
+        here[live] += here_discount[live] * info["progress here"][live]
+        here_discount[live] *= gamma
+        after = task.region_of(obs)
+        for i in np.flatnonzero(live & ((after != region) | terminated)):
+            np.testing.assert_allclose(total[i], -entry[i], rtol=0, atol=1e-9)
+            checked += 1
+            backward += bool(after[i] < region[i] and not terminated[i])
+            total[i], discount[i] = 0.0, 1.0
+            if not terminated[i]:
+                entry[i] = task.potential(after[i], obs[i][None])[0]
+        for i in np.flatnonzero(live & terminated):
+            np.testing.assert_allclose(here[i], -start[i], rtol=0, atol=1e-9)
+        region = np.where(live, after, region)
+        done |= terminated | truncated
+        if done.all():
+            break
+    assert checked >= 2 * n and terminated.any()  # region episodes of every kind were checked
+    assert backward > 0 or name != "rooms"  # on rooms (3 rooms) some turned back (3 at seed 5)
+
+
+def test_the_next_rooms_value_read_with_its_potential_orders_the_doors_as_the_evaluation():
+    """Figure 1's rooms (target A): a ball at rest in each door of room 1, driven straight to
+    A. Room 2's discounted region return, shaped, is the evaluation reward's (step cost, +1 on
+    success) less Phi_2 at the door, exactly; so the shaped value alone prefers the door far from
+    A (revision 0's bias, results/calibration/pointmaze.md section 9), and the value with Phi_2
+    added back, as the boundary values read it, prefers the near door, as the evaluation does."""
+    task = registry.task("pointmaze:fig1-a")
+    doors = task.make_batch(1).envs[0].maze.exits[1]
+    core = task.make_batch(len(doors))
+    maze, a = core.envs[0].maze, core.envs[0].config.targets()["A"]
+    core.reset(np.arange(len(doors)), list(range(len(doors))))
+    for i, door in enumerate(doors):
+        env = core.envs[i]
+        env.goal = a.copy()  # no position noise: both doors face the same target
+        env.raw.point_env.set_state(door, np.zeros(2))
+        core._obs[i] = env._obs()
+    obs = core.observe()
+    entry = task.potential(1, obs)
+    assert (task.region_of(obs) == 1).all()
+    shaped, evaluation, discount = np.zeros(len(doors)), np.zeros(len(doors)), 1.0
+    done = np.zeros(len(doors), bool)
+    for _ in range(core.envs[0].config.time_limit):
+        obs, reward, terminated, truncated, info = core.step(waypoint_actions(obs, maze))
+        region_reward = task.region_rewards["go to A"](info) + task.success_reward * terminated
+        shaped[~done] += discount * region_reward[~done]
+        evaluation[~done] += discount * reward[~done]
+        discount *= task.gamma
+        done |= terminated | truncated
+        if done.all():
+            break
+    assert terminated.all() or done.all() and (shaped > 0).all()
+    np.testing.assert_allclose(shaped + entry, evaluation, rtol=0, atol=1e-9)
+    near = np.linalg.norm(doors - a, axis=1).argmin()
+    far = 1 - near
+    assert evaluation[near] > evaluation[far]
+    assert shaped[far] > shaped[near]  # the next room's own value points the wrong way
+    assert (shaped + entry)[near] > (shaped + entry)[far]  # read with Phi: the right way
+
+
+def test_a_boundary_value_adds_the_next_regions_potential_back():
+    """vf-chained's v_plus on pointmaze is gamma * (V_next(s') + Phi_next(s')); local's is
+    the completion reward."""
+    from btbench.sb3.train import _boundary
+
+    class Value:
+        def value(self, obs, members):
+            return np.full(len(obs), 0.5)
+
+    task = registry.task("pointmaze:fig1-a")
+    maze = task.make_batch(1).envs[0].maze
+    doors = maze.exits[1]
+    a = np.array([0.0, 0.0]) + task.make_batch(1).envs[0].config.targets()["A"]
+    obs = observe(doors, np.zeros_like(doors), np.broadcast_to(a, doors.shape), np.ones(2), maze)
+    members = np.zeros(len(doors), dtype=np.int64)
+    controllers = {0: Value(), 1: Value()}
+    calls = np.zeros((1, task.n_regions), dtype=np.int64)
+    for method, expected in (
+        ("vf-chained", task.gamma * (0.5 + task.potential(1, obs))),
+        ("local", np.full(2, task.local_completion_reward)),
+    ):
+        rule = registry.method_class(method)()
+        value = _boundary(task, rule, {}, controllers, task.region_of, calls, [])
+        np.testing.assert_allclose(value(0, obs, members), expected, rtol=0, atol=1e-12)
+    assert task.potential(1, obs).min() < -0.5  # the far door's Phi is not a rounding error
+
+
 def test_the_smoke_tier_of_the_pointmaze_suite_end_to_end(tmp_path, monkeypatch):
     out = tmp_path / "pm"
     assert main(["run", "pointmaze", "--tier", "smoke", "--out", str(out), "--workers", "2"]) == 0
     assert len(complete_runs(out)) == 4 * 6
-    assert check.rule_gaps(out) == []  # every method's boundary rule paid a crossing
+    # Every method's boundary rule paid a crossing while a region learned, on some layout: a
+    # smoke run has about 8 episodes of room 1, and out of fig1-a's large room 1 about 1 in 12
+    # crosses before learning starts, so vf-chained (room 1 in a stage of its own) pays none
+    # there on about half the seeds (seeds 0 and 3 of 0-3 at revision 1).
+    gaps = check.rule_gaps(out)
+    assert not [g for g in gaps if "never exercised" in g]
+    configurations = {read_manifest(r)["config"]["configuration"] for r in complete_runs(out)}
+    for name in configurations - {"Single (SAC)"}:
+        assert sum(f"/ {name} seed" in g for g in gaps) < len(LAYOUT_NAMES), (name, gaps)
     assert main(["report", str(out)]) == 0
     text = (out / "report.md").read_text()
     for name in LAYOUT_NAMES:
@@ -231,3 +357,17 @@ def test_a_pickled_batch_steps_on_bitwise(name):
             np.testing.assert_array_equal(x, y)
         for key in a[4]:
             np.testing.assert_array_equal(a[4][key], b[4][key])
+
+
+def test_a_run_under_the_earlier_reward_is_another_run():
+    """The reward's revision is part of a pointmaze run's identity (a folder made under
+    revision 0 is stale, never resumed or pooled); tasks without one keep their fingerprints."""
+    from btbench.storage import btbench_version, fingerprint
+    from btbench.suite import load
+
+    cell = load("pointmaze").cells("smoke")[0]
+    config = cell.to_dict()
+    assert config["task_revision"] == 1
+    before = {k: v for k, v in config.items() if k != "task_revision"}
+    assert cell.fingerprint != fingerprint(before, btbench_version())
+    assert all("task_revision" not in c.to_dict() for c in load("pushbox-gates").cells("smoke"))

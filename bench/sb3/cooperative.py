@@ -16,6 +16,12 @@ Q_next is at the current region's states, where the next agent never acts, is `n
 - "next-replay": the next region's own critic as that region trains it, on its own replay only:
   the actor reads it at states it was never fitted on.
 
+Where the task shapes its region rewards with a potential (EnvTask.region_potential), the
+next region's critic learns the shaped Q_next - Phi_next, so V_next at a crossing is read with
+Phi_next(s') added back (as vf-chained's boundary value): the extended critic backs up the next
+region's value of the unshaped reward. "next-replay" reads Q_next at the actor's own states,
+where the missing Phi_next(s) does not depend on the action: the actor's gradient is the same.
+
 Either way Q_next enters the actor's loss with detached parameters: the actor's gradient flows
 through the actions, never into a critic's parameters, and no gradient reaches the next
 region. The own critic's loss is unchanged, and with eta = 1 the update is exactly SAC's own
@@ -57,6 +63,7 @@ class Cooperation:
         eta: float,
         where: BlendMask | None = None,
         next_critic: str = "extended",
+        potential: Callable[[th.Tensor], th.Tensor] | None = None,
     ) -> None:
         if not 0.0 <= eta <= 1.0:
             raise ValueError(f"eta must be in [0, 1], got {eta}")
@@ -65,6 +72,7 @@ class Cooperation:
                 f"next_critic must be one of {list(NEXT_CRITICS)}, got {next_critic!r}"
             )
         self.next, self.eta, self.where, self.next_critic = next_controller, eta, where, next_critic
+        self.potential = potential  # obs (K, B, d) -> (K, B) the next region's Phi
         self.extended = next_critic == "extended" and eta < 1.0
         if self.extended:
             self.flat = own.critic.flat.detach().clone().requires_grad_(True)
@@ -102,7 +110,8 @@ class Cooperation:
             self.target.copy_(moved)
 
     def _next_value(self, obs: th.Tensor, active) -> th.Tensor:
-        """(K, B) the next region's soft value at `obs`: one action of its actor per row."""
+        """(K, B) the next region's soft value at `obs`: one action of its actor per row, plus
+        its shaping potential there (zero without one)."""
         nxt = self.next
         noise = th.zeros(*obs.shape[:2], nxt.act_dim)
         for m in range(nxt.k):
@@ -110,7 +119,8 @@ class Cooperation:
                 th.randn(noise.shape[1:], generator=self.noise[m], out=noise[m])
         action, log_prob = nxt._sample(obs, noise)
         q = nxt.q(obs, action, nxt.target).amin(dim=1)
-        return q - nxt.alpha().view(-1, 1) * log_prob
+        value = q - nxt.alpha().view(-1, 1) * log_prob
+        return value if self.potential is None else value + self.potential(obs)
 
     def actor_q(self, q_own: th.Tensor, obs: th.Tensor, actions: th.Tensor, own: Any) -> th.Tensor:
         """(K, B) the blended Q of the actor's objective at the actor's actions."""

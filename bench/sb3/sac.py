@@ -267,10 +267,12 @@ class SACController:
         eta: float,
         where: Any = None,
         next_critic: str = "extended",
+        potential: Any = None,
     ) -> None:
         """CCP's actor objective (btbench.sb3.cooperative): blend in Q_next, the extended critic
-        or the next region's own (`next_critic`)."""
-        self._cooperation = Cooperation(self, next_controller, eta, where, next_critic)
+        or the next region's own (`next_critic`); `potential`: the next region's shaping
+        potential (btbench.sb3.cooperative.Cooperation)."""
+        self._cooperation = Cooperation(self, next_controller, eta, where, next_critic, potential)
 
     def train(self, replay: Replay, progress_remaining: float = 1.0) -> None:
         """Store each member's transitions; then `utd` gradient steps per new transition for

@@ -490,7 +490,15 @@ def _cooperate(task: EnvTask, method: Method, controllers: dict, eta: float) -> 
             def where(obs: th.Tensor, region: int = region) -> th.Tensor:
                 return th.as_tensor(task.boundary_distance(region, obs.numpy()) < within)
 
-        own.cooperate(nxt, eta, where, method.next_critic())
+        potential = None
+        if task.region_potential is not None:
+
+            def potential(obs: th.Tensor, region: int = region + 1) -> th.Tensor:
+                flat = obs.reshape(-1, obs.shape[-1]).numpy()
+                phi = th.as_tensor(task.potential(region, flat), dtype=obs.dtype)
+                return phi.reshape(obs.shape[:-1])
+
+        own.cooperate(nxt, eta, where, method.next_critic(), potential)
 
 
 def _refined(method: Method, roles: dict, controllers: dict) -> set[int]:
@@ -532,7 +540,8 @@ def _boundary(
     """v_plus of a forward crossing out of each region, by the method's rule (local helpers
     always use the local completion reward), plus the bonus of the member's exit model of
     that boundary if the method has one; next values come from the region containing s',
-    under the same member's controllers. Each crossing the rule pays out of a region that
+    under the same member's controllers, with that region's shaping potential added back
+    (EnvTask.region_potential). Each crossing the rule pays out of a region that
     learns in this stage is counted in `calls` (members, regions)."""
 
     def value(region: int, next_obs: np.ndarray, members: np.ndarray) -> np.ndarray:
@@ -542,9 +551,12 @@ def _boundary(
             np.add.at(calls, (members, region), 1)
 
         def next_value() -> np.ndarray:
+            # The next region's value of the unshaped reward: V + Phi (EnvTask.region_potential).
             out = np.zeros(len(next_obs))
-            for pick, controller in by_region(controllers, regions(next_obs)):
+            at = regions(next_obs)
+            for pick, controller in by_region(controllers, at):
                 out[pick] = controller.value(next_obs[pick], members[pick])
+                out[pick] += task.potential(int(at[pick[0]]), next_obs[pick])
             return task.gamma * out
 
         v = method.boundary_value(task.local_completion_reward, next_value)

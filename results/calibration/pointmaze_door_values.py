@@ -5,7 +5,9 @@ For each door out of room 1 (a cell of room 2), the mean value at the probe stat
 0.3 m of its centre, per run, beside the door's distance to the next room's exit (the target
 in the last room) and to the target. A door that is farther from what comes next gives the
 next region more progress reward to collect on its way (PROGRESS_PER_METRE per metre closer
-to its exit), so a value that grows with that distance prefers the worse door. With
+to its exit), so a value that grows with that distance prefers the worse door. Under the
+reward's revision 1 (potential-based progress) the boundary values read V + Phi: column
+`read` is the value a look-ahead reads at the door (revision 0: V itself). With
 `--episodes` it also pairs each configuration's evaluation episodes with Local's (the same
 start: btbench.sb3.evaluate), split by whether the start's nearest door is also the better
 one (pointmaze_headroom.py's geometry).
@@ -23,6 +25,7 @@ import pandas as pd
 import pointmaze_headroom as geometry
 
 from btbench import registry
+from btbench.storage import read_manifest
 from btbench.tasks.pointmaze.env import LAYOUTS, PointMazeRoomsEnv, position
 
 NEAR = 0.3  # m: a probe state this close to a door's centre counts as at the door
@@ -30,7 +33,8 @@ NEAR = 0.3  # m: a probe state this close to a door's centre counts as at the do
 
 def door_values(sweep: Path, name: str) -> pd.DataFrame:
     maze = LAYOUTS[name].maze
-    obs = registry.task(f"pointmaze:{name}").probe_observations()
+    task = registry.task(f"pointmaze:{name}")
+    obs = task.probe_observations()
     xy = position(obs, maze)
     doors = geometry.door_cells(maze.room)
     centres = maze.xy(np.array(doors))
@@ -41,8 +45,10 @@ def door_values(sweep: Path, name: str) -> pd.DataFrame:
     for run in sorted((sweep / f"pointmaze_{name}").glob("*/seed-*")):
         if run.name.endswith(".partial") or not (run / "probes.parquet").exists():
             continue
-        values = pd.read_parquet(run / "probes.parquet")["values"].iloc[-1]
+        values = np.asarray(pd.read_parquet(run / "probes.parquet")["values"].iloc[-1])
+        revision = read_manifest(run)["config"].get("task_revision", 0)
         for door, centre, where in zip(doors, centres, at, strict=True):
+            phi = task.potential(1, obs[where]) if revision else np.zeros(len(where))
             rows.append(
                 {
                     "configuration": run.parent.name,
@@ -50,7 +56,8 @@ def door_values(sweep: Path, name: str) -> pd.DataFrame:
                     "door": str(door),
                     "to next exit m": float(np.linalg.norm(onward - centre, axis=1).min()),
                     "to target m": float(np.linalg.norm(targets - centre, axis=1).min()),
-                    "value": float(np.asarray(values)[where].mean()),
+                    "value": float(values[where].mean()),
+                    "read": float((values[where] + phi).mean()),
                 }
             )
     return pd.DataFrame(rows)
@@ -92,8 +99,11 @@ def main() -> None:
     parser.add_argument("--episodes", action="store_true")
     args = parser.parse_args()
     values = door_values(args.sweep, args.layout)
-    table = values.groupby(["configuration", "door", "to next exit m", "to target m"])["value"]
-    print(table.agg(["mean", "min", "max", "count"]).round(3).to_string())
+    keys = ["configuration", "door", "to next exit m", "to target m"]
+    for column in ("value", "read"):
+        print(f"{column}:")
+        table = values.groupby(keys)[column].agg(["mean", "min", "max", "count"])
+        print(table.round(3).to_string())
     if not args.episodes:
         return
     d = paired_lengths(args.sweep, args.layout)

@@ -5,10 +5,17 @@ The BT has one action per room: "go to room k + 1" while the ball is in room k, 
 target's action ("go to T", "go to A" or "go to B"; the mix reads which target was drawn), as
 the gridrooms tasks. Regions are rooms (a door cell belongs to the room it opens into), so a
 hand-over is entering the next room. Region rewards follow push-box's Table I pattern: the step
-cost plus 0.1 per metre closer to the room's nearest exit door (the last room: to the target),
-+1 on success; a forward crossing adds the local completion reward (local) or gamma * v_next(s')
-(vf-chained), a backward one the failure reward. The global reward is the step cost plus 1 on
-success; the single policy trains on the regions' pattern over the whole task.
+cost plus progress toward the room's nearest exit door (the last room: the target), +1 on
+success; a forward crossing adds the local completion reward (local) or gamma * v_next(s')
+(vf-chained), a backward one the failure reward. The progress is potential-based shaping,
+gamma Phi_k(s') - Phi_k(s) with Phi_k = -0.1 per metre from room k's exit and 0 once the ball
+has left room k (env.exit_progress): a plain 0.1 per metre closer (revision 0) made a room's
+value at its entry grow with the entry's distance to its exit, so every look-ahead preferred
+the door farther from what comes next (results/calibration/pointmaze.md, section 9). Now a
+room's value is that of the unshaped reward less Phi_k, and the boundary values add Phi_k
+back (EnvTask.region_potential). The global reward is the step cost plus 1 on success; the
+single policy trains on the step cost, the success reward and the shaping of the whole task's
+potential (Phi of the room the ball is in).
 
 Importing this module registers `btbench/PointMazeRooms-v0` (kwarg `layout_name`).
 """
@@ -23,12 +30,14 @@ import numpy as np
 from btbench.bt import BT, Action, Condition, Fallback, Sequence
 from btbench.task import EnvTask
 from btbench.tasks.pointmaze.env import (
+    GAMMA,
     LAYOUTS,
     STEP_COST,
     SUCCESS_RADIUS,
     PointMazeBatch,
     PointMazeConfig,
     exit_distance,
+    exit_potential,
     goal_position,
     layout,
     observe,
@@ -42,6 +51,7 @@ if ENV_ID not in gym.registry:
 PROBE_LAYOUTS = 10  # probe states: every free cell's centre, jittered, in this many groups
 PROBE_SEED = 4_000_000
 EVAL_SLOTS = 100
+REWARD_REVISION = 1  # 1: potential-based progress (0: 0.1 per metre closer, until 2026-12-24)
 
 
 def _in_room(config: PointMazeConfig, k: int) -> Condition:
@@ -124,6 +134,9 @@ def pointmaze(layout_name: str) -> EnvTask:
     def boundary_distance(region: int, obs: np.ndarray) -> np.ndarray:
         return exit_distance(obs, config.maze)[min(region + 1, n)]
 
+    def potential(region: int, obs: np.ndarray) -> np.ndarray:
+        return exit_potential(obs, config.maze)[min(region + 1, n)]
+
     return EnvTask(
         name=f"pointmaze:{layout_name}",
         description=f"PointMaze, {layout_name}: {' -> '.join(regions)}",
@@ -136,6 +149,9 @@ def pointmaze(layout_name: str) -> EnvTask:
         probe_layouts=PROBE_LAYOUTS,
         training_reward=_single_reward,
         boundary_distance=boundary_distance,
+        region_potential=potential,
+        revision=REWARD_REVISION,
+        gamma=GAMMA,
         eval_slots=EVAL_SLOTS,
         env_kwargs={"layout_name": layout_name},
     )

@@ -41,7 +41,8 @@ POSITION_NOISE = 0.25  # cells: PointMaze's uniform noise on start and target po
 OBS_DIM = 7
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 STEP_COST = -0.001  # Table I's per-step reward (as push-box)
-PROGRESS_PER_METRE = 0.1  # a region's progress reward per metre closer to its exit
+PROGRESS_PER_METRE = 0.1  # a region's shaping potential per metre from its exit
+GAMMA = 0.99  # the tasks' discount (EnvTask.gamma), which the shaping's F = GAMMA Phi' - Phi uses
 
 
 @dataclass(frozen=True)
@@ -395,7 +396,7 @@ class PointMazeBatch(EnvListBatch):
         before = self.observe()
         reward, terminated, truncated, _ = self.step_each(actions)
         info = {"is_success": terminated.copy(), "failure": np.zeros(self.n, dtype=bool)}
-        info |= exit_progress(before, self.observe(), self.envs[0].maze)
+        info |= exit_progress(before, self.observe(), self.envs[0].maze, terminated)
         return self.observe(), reward, terminated, truncated, info
 
 
@@ -412,19 +413,36 @@ def exit_distance(obs: np.ndarray, maze: MazeMap) -> dict[int, np.ndarray]:
     return out
 
 
-def exit_progress(before: np.ndarray, after: np.ndarray, maze: MazeMap) -> dict[str, np.ndarray]:
-    """The step's progress terms: `progress k` (metres closer to room k's exit, times
-    PROGRESS_PER_METRE) for every room k, and `progress here` (that of the room the ball was in
-    at the start of the step: the single policy's shaping). A target drawn in the step (the
-    mix) gives no progress in that step."""
-    start, end = exit_distance(before, maze), exit_distance(after, maze)
-    drawn = (before[:, 6] < 0.5) & (after[:, 6] > 0.5)
-    progress = {}
+def exit_potential(obs: np.ndarray, maze: MazeMap) -> dict[int, np.ndarray]:
+    """Room k -> (N,) the shaping potential Phi_k = -PROGRESS_PER_METRE x (distance to room k's
+    exit, exit_distance): 0 at the exit, lower the farther the ball is from it."""
+    return {k: -PROGRESS_PER_METRE * d for k, d in exit_distance(obs, maze).items()}
+
+
+def exit_progress(
+    before: np.ndarray, after: np.ndarray, maze: MazeMap, ended: np.ndarray
+) -> dict[str, np.ndarray]:
+    """The step's progress terms, potential-based shaping F = GAMMA Phi(s') - Phi(s) (Ng, Harada
+    and Russell 1999), with Phi(s') = 0 where the episode it shapes has ended:
+
+    - `progress k` for every room k, on room k's potential (exit_potential), 0 at s' once the
+      ball has left room k or the task `ended` (success): over an episode of room k's region
+      its discounted sum is -Phi_k(s_0) whatever the path, so the region's value is that of its
+      reward without the progress, minus Phi_k (a boundary value adds Phi_k back: EnvTask's
+      `region_potential`);
+    - `progress here`, on the whole task's potential Phi(s) = Phi_room(s)(s) (the single policy's
+      shaping), 0 at s' once the task ended: entering a room far from its exit costs what the
+      room then pays back.
+    """
+    start, end = exit_potential(before, maze), exit_potential(after, maze)
+    room_before = maze.room_at(position(before, maze))
+    room_after = maze.room_at(position(after, maze))
+    progress = {
+        k: GAMMA * np.where((room_after == k) & ~ended, end[k], 0.0) - start[k] for k in start
+    }
+    phi_before, phi_after = np.zeros(len(before)), np.zeros(len(after))
     for k in start:
-        gain = (start[k] - end[k]) * PROGRESS_PER_METRE
-        progress[k] = np.where(drawn, 0.0, gain) if k == maze.n_rooms else gain
-    room = maze.room_at(position(before, maze))
-    here = np.zeros(len(before))
-    for k, gain in progress.items():
-        here[room == k] = gain[room == k]
+        phi_before[room_before == k] = start[k][room_before == k]
+        phi_after[room_after == k] = end[k][room_after == k]
+    here = GAMMA * np.where(ended, 0.0, phi_after) - phi_before
     return {f"progress {k}": v for k, v in progress.items()} | {"progress here": here}
