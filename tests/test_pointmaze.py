@@ -230,10 +230,10 @@ def test_the_next_rooms_value_read_with_its_potential_orders_the_doors_as_the_ev
     success) less Phi_2 at the door, exactly; so the shaped value alone prefers the door far from
     A (revision 0's bias, results/calibration/pointmaze.md section 9), and the value with Phi_2
     added back, as the boundary values read it, prefers the near door, as the evaluation does."""
-    task = registry.task("pointmaze:fig1-a")
-    doors = task.make_batch(1).envs[0].maze.exits[1]
+    task, config = registry.task("pointmaze:fig1-a"), LAYOUTS["fig1-a"]
+    maze, a = config.maze, config.targets()["A"]
+    doors = maze.exits[1]
     core = task.make_batch(len(doors))
-    maze, a = core.envs[0].maze, core.envs[0].config.targets()["A"]
     core.reset(np.arange(len(doors)), list(range(len(doors))))
     for i, door in enumerate(doors):
         env = core.envs[i]
@@ -245,7 +245,7 @@ def test_the_next_rooms_value_read_with_its_potential_orders_the_doors_as_the_ev
     assert (task.region_of(obs) == 1).all()
     shaped, evaluation, discount = np.zeros(len(doors)), np.zeros(len(doors)), 1.0
     done = np.zeros(len(doors), bool)
-    for _ in range(core.envs[0].config.time_limit):
+    for _ in range(config.time_limit):
         obs, reward, terminated, truncated, info = core.step(waypoint_actions(obs, maze))
         region_reward = task.region_rewards["go to A"](info) + task.success_reward * terminated
         shaped[~done] += discount * region_reward[~done]
@@ -272,10 +272,9 @@ def test_a_boundary_value_adds_the_next_regions_potential_back():
         def value(self, obs, members):
             return np.full(len(obs), 0.5)
 
-    task = registry.task("pointmaze:fig1-a")
-    maze = task.make_batch(1).envs[0].maze
+    task, config = registry.task("pointmaze:fig1-a"), LAYOUTS["fig1-a"]
+    maze, a = config.maze, config.targets()["A"]
     doors = maze.exits[1]
-    a = np.array([0.0, 0.0]) + task.make_batch(1).envs[0].config.targets()["A"]
     obs = observe(doors, np.zeros_like(doors), np.broadcast_to(a, doors.shape), np.ones(2), maze)
     members = np.zeros(len(doors), dtype=np.int64)
     controllers = {0: Value(), 1: Value()}
