@@ -244,17 +244,18 @@ def test_the_next_rooms_value_read_with_its_potential_orders_the_doors_as_the_ev
     entry = task.potential(1, obs)
     assert (task.region_of(obs) == 1).all()
     shaped, evaluation, discount = np.zeros(len(doors)), np.zeros(len(doors)), 1.0
-    done = np.zeros(len(doors), bool)
+    done, success = np.zeros(len(doors), bool), np.zeros(len(doors), bool)
     for _ in range(config.time_limit):
         obs, reward, terminated, truncated, info = core.step(waypoint_actions(obs, maze))
         region_reward = task.region_rewards["go to A"](info) + task.success_reward * terminated
         shaped[~done] += discount * region_reward[~done]
         evaluation[~done] += discount * reward[~done]
         discount *= task.gamma
+        success |= terminated & ~done
         done |= terminated | truncated
         if done.all():
             break
-    assert terminated.all() or done.all() and (shaped > 0).all()
+    assert success.all()  # from both doors (Phi is 0 only at success: the identity needs it)
     np.testing.assert_allclose(shaped + entry, evaluation, rtol=0, atol=1e-9)
     near = np.linalg.norm(doors - a, axis=1).argmin()
     far = 1 - near
