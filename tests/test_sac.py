@@ -202,15 +202,19 @@ def test_smoke_tiers_of_the_sac_suites_end_to_end(tmp_path):
     report = (tmp_path / "report" / "report.md").read_text()
     assert "## pushbox-gates" in report and "better exit % [95% CI]" in report
     assert "- SAC: eta=0: success" in report
-    for figure in ("pushbox_eta.png", "pushbox-gates_eta.png", "pushbox-gates_training.png"):
+    # The gates suite runs its one chosen cooperative-critic with the contrast CCP - Local.
+    assert "| CCP (SAC) \\[eta=0.25\\] | Local (SAC) | success % |" in report
+    for figure in ("pushbox_eta.png", "pushbox-gates_training.png", "pushbox-gates_contrasts.png"):
         assert (tmp_path / "report" / "figures" / figure).exists()
+    assert not (tmp_path / "report" / "figures" / "pushbox-gates_eta.png").exists()
     # The paper's SAC tables: cooperative-critic against eta, the exit choice on the pen scene.
     made = paper.write([sac, gates], tmp_path / "paper")
     tables = {p.stem: p.read_text() for p in made.tables}
     assert r"better exit \% [95\% CI]" in tables["gates-pushbox-gates-table2"]
     eta = tables["sac-pushbox-eta"]
     assert "\nSAC & 0 & " in eta and "\nSAC & 1 & " in eta and r"\textit{local}" in eta
-    assert {"sac-pushbox-eta", "gates-pushbox-gates-eta"} <= {p.stem for p in made.figures}
+    assert "gates-pushbox-gates-contrasts" in tables
+    assert {"sac-pushbox-eta", "gates-pushbox-gates-contrasts"} <= {p.stem for p in made.figures}
     if shutil.which("latexmk") and shutil.which("pdftoppm"):
         assert paper.build_pdf(made.main).pages >= 3
 
