@@ -307,9 +307,11 @@ def test_the_smoke_tier_of_the_pointmaze_suite_end_to_end(tmp_path, monkeypatch)
     text = (out / "report.md").read_text()
     for name in LAYOUT_NAMES:
         assert f"## pointmaze:{name}" in text
-    # The suite's own contrast (CCP against Local), beside the default rules' VF rows.
-    assert "| CCP (SAC) \\[eta=0.75\\] | Local (SAC) | accumulated reward |" in text
-    assert "| VF (SAC) | CCP (SAC) \\[eta=0.75\\] | success % |" in text
+    # The suite's own contrast (CCP against Local), beside the default rules' VF rows; eta 0.5
+    # is the method's default, so the label carries no parameters.
+    assert "| CCP (SAC) | Local (SAC) | accumulated reward |" in text
+    assert "| VF (SAC) | CCP (SAC) | success % |" in text
+    assert "| CCP (SAC) | cooperative-critic | eta=0.5 | none | sac | smoke |" in text
     # What a reference keeps (results/copy_sweep.py: no raw probes, the per-layout VF distance
     # instead) reports the same tables.
     copy = tmp_path / "copy"
