@@ -75,3 +75,18 @@ def test_the_better_exit_is_not_the_nearer_one():
     assert np.abs(to_box[:, 0] - to_box[:, 1]).max() < 2 * GATES.box_y + 1e-9
     assert np.all(exit_distance(exits) == 0.0)
     assert np.all(in_pen(layouts["agent"]))
+
+
+def test_the_report_run_in_two_parts_is_the_whole_suite():
+    """The gates report run runs in two suite files (results/calibration/pushbox-gates-noccp.toml,
+    then pushbox-gates-ccp.toml once cooperative-critic was calibrated) into one folder: together
+    their nightly cells are the suite's own, so `btbench run pushbox-gates` there redoes nothing."""
+    from pathlib import Path
+
+    from btbench.suite import load
+
+    here = Path(__file__).resolve().parents[1] / "results" / "calibration"
+    parts = [load(str(here / f"pushbox-gates-{p}.toml")) for p in ("noccp", "ccp")]
+    cells = [c.fingerprint for part in parts for c in part.cells("nightly")]
+    whole = [c.fingerprint for c in load("pushbox-gates").cells("nightly")]
+    assert len(whole) == 60 and sorted(cells) == sorted(whole)
