@@ -1,10 +1,13 @@
 """pushbox-gates: the pen with two exits, its three regions and the exit-choice record."""
 
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 from gymnasium.utils.env_checker import check_env
 
 from btbench import registry
+from btbench.suite import load
 from btbench.tasks.pushbox import GATES_ENV_ID
 from btbench.tasks.pushbox.gates import (
     BOTTOM,
@@ -81,10 +84,6 @@ def test_the_report_run_in_two_parts_is_the_whole_suite():
     """The gates report run runs in two suite files (results/calibration/pushbox-gates-noccp.toml,
     then pushbox-gates-ccp.toml once cooperative-critic was calibrated) into one folder: together
     their nightly cells are the suite's own, so `btbench run pushbox-gates` there redoes nothing."""
-    from pathlib import Path
-
-    from btbench.suite import load
-
     here = Path(__file__).resolve().parents[1] / "results" / "calibration"
     parts = [load(str(here / f"pushbox-gates-{p}.toml")) for p in ("noccp", "ccp")]
     cells = [c.fingerprint for part in parts for c in part.cells("nightly")]
