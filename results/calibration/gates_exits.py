@@ -2,9 +2,8 @@
 one in their layout, and print per run, for each side: how many episodes left by the better
 exit, by the worse one or never left the pen, and the success rate of each.
 
-Episode k starts from the same layout in every run of a sweep (the evaluation layouts are
-seeded by episode), so a layout's better exit is read from any run that left the pen in that
-episode (`exit` and `better_exit` in `episodes.parquet`); episodes no run left are "unknown".
+A layout's better exit comes from the scene (`tasks/pushbox/gates.py::better_exit`), from the
+episode's evaluation seed.
 
     python results/calibration/gates_exits.py SWEEP [--task pushbox-gates]
 """
@@ -14,23 +13,22 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
+from btbench import registry
 from btbench.suite import slug
+from btbench.tasks.pushbox.gates import BOTTOM, TOP, better_exit
 
-OTHER = {"top": "bottom", "bottom": "top"}
+NAMES = {TOP: "top", BOTTOM: "bottom"}
 
 
-def better_exits(runs: dict[str, pd.DataFrame]) -> pd.Series:
-    """Each evaluation seed's better exit, from the runs that left the pen there."""
-    seen = []
-    for episodes in runs.values():
-        left = episodes[episodes.exit.notna()]
-        better = left.exit.where(left.better_exit, left.exit.map(OTHER))
-        seen.append(pd.Series(better.to_numpy(), index=left.seed.to_numpy()))
-    table = pd.concat(seen)
-    table = table[~table.index.duplicated()]
-    return table
+def better_exits(task_name: str, seeds: np.ndarray) -> pd.Series:
+    """Each evaluation seed's better exit, from the layout that seed resets to."""
+    task = registry.task(task_name)
+    core = task.make_batch(len(seeds))
+    core.reset(np.arange(len(seeds)), seeds.astype(int).tolist())
+    return pd.Series([NAMES[int(b)] for b in better_exit(core.goal)], index=seeds)
 
 
 def main() -> None:
@@ -45,11 +43,12 @@ def main() -> None:
     }
     if not runs:
         raise SystemExit(f"no finished runs of {args.task} under {args.sweep}")
-    better = better_exits(runs)
+    seeds = np.unique(np.concatenate([e.seed.to_numpy() for e in runs.values()]))
+    better = better_exits(args.task, seeds)
     print("per run; per layout side (its better exit): episodes by better / worse exit / none")
     print("(success % of each in brackets)")
     for name, episodes in runs.items():
-        side = episodes.seed.map(better).fillna("unknown")
+        side = episodes.seed.map(better)
         took = episodes.exit.where(episodes.exit.notna(), "none")
         kind = took.where(took == "none", (took == side).map({True: "better", False: "worse"}))
         parts = []
