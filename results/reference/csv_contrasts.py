@@ -1,8 +1,8 @@
 """Contrasts of a committed reference whose run folders were not kept (issue 21).
 
 The push-box references (pushbox-nightly, pushbox-paper, pushbox-paper-pi-e,
-pushbox-gates-nightly, pushbox-gates-manual-nightly; pushbox-sac-nightly until its 10-seed
-rerun) were made on machines whose run folders are gone; what remains of each run is its row in
+pushbox-gates-manual-nightly; pushbox-sac-nightly and pushbox-gates-nightly until their 10-seed
+reruns) were made on machines whose run folders are gone; what remains of each run is its row in
 `report.csv` (per seed: success rate, mean accumulated reward, total env steps, method,
 parameters, given, algorithm, tier). This script applies the task's contrast rules
 (btbench.contrasts) to those rows, paired by seed only (the per-episode tables, which would pair
