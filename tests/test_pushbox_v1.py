@@ -36,6 +36,9 @@ def test_no_start_inside_the_push_region_over_10000_resets():
     extent = np.maximum(batch.goal[:, 2] - batch.goal[:, 0], batch.goal[:, 3] - batch.goal[:, 1])
     assert np.allclose(extent, V1.goal_width) and V1.goal_width < 2 * V1.half_size
     assert len(np.unique(np.round(batch.goal, 6), axis=0)) > 1_000  # at random places
+    # The env's own reset, seed by seed, starts the same 10,000 episodes.
+    env = gym.make(V1_ENV_ID).unwrapped
+    assert np.array_equal(np.stack([env.reset(seed=s)[0] for s in range(10_000)]), obs)
 
 
 def test_an_off_centre_push_turns_the_box():
@@ -52,14 +55,15 @@ def test_an_off_centre_push_turns_the_box():
     assert (batch.qpos[:, 2] > 0.2).all()  # both boxes moved
 
 
-def test_same_seed_same_episode_on_the_env_and_the_batched_path():
+@pytest.mark.parametrize("seed", [21, 3, 1009])
+def test_same_seed_same_episode_on_the_env_and_the_batched_path(seed):
     env_a, env_b = gym.make(V1_ENV_ID).unwrapped, gym.make(V1_ENV_ID).unwrapped
     batch = registry.task("pushbox-v1").make_batch(2)
-    obs_a, _ = env_a.reset(seed=21)
-    obs_b, _ = env_b.reset(seed=21)
-    obs_batch = batch.reset(np.arange(2), [21, 22])
+    obs_a, _ = env_a.reset(seed=seed)
+    obs_b, _ = env_b.reset(seed=seed)
+    obs_batch = batch.reset(np.arange(2), [seed, seed + 1])
     assert np.array_equal(obs_a, obs_b) and np.array_equal(obs_a, obs_batch[0])
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     for _ in range(300):
         # The manual push: contacts with the box and its rotation happen in this episode.
         action = push_manual(obs_a[None], V1)[0] + rng.normal(0.0, 0.2, 2).astype(np.float32)
