@@ -2,7 +2,8 @@
 # Back up the live pointmaze report run group by group (run from the main checkout, beside the
 # two `btbench run` processes; see README.md): every 2 min, each seed group that finished and
 # is not yet in README.md gets its row there, the sweep is copied here with copy_sweep.py
-# --single-final-probes, and this folder is committed.
+# --single-final-probes, the layout's door values are written to doors-LAYOUT.txt, and this
+# folder is committed.
 #   setsid nohup results/sweeps/pointmaze-r1-nightly/watch.sh > /dev/null 2>&1 < /dev/null &
 set -u
 cd "$(dirname "$0")/../../.."
@@ -14,6 +15,14 @@ while true; do
   if [ -n "$rows" ]; then
     .venv/bin/python results/copy_sweep.py --single-final-probes "$live" $here >> "$log" 2>&1
     echo "$rows" >> $here/README.md
+    # The door values of each layout just backed up (from the live raw probes, not kept).
+    for layout in $(echo "$rows" | awk -F' [|] ' '{sub(/^[|] /, "", $1); print $1}' | sort -u); do
+      (cd results/calibration && {
+        echo "# python results/calibration/pointmaze_door_values.py $live $layout --episodes"
+        echo "# $(date -u '+%F %H:%M') UTC, main at $(git rev-parse --short HEAD); $layout's finished groups"
+        ../../.venv/bin/python pointmaze_door_values.py "$live" "$layout" --episodes 2>&1
+      }) > $here/doors-$layout.txt
+    done
     what=$(echo "$rows" | awk -F' [|] ' '{printf "%s%s %s %s", (NR > 1 ? "; " : ""), $1, $2, $3}' | sed 's/^| //')
     for _ in 1 2 3 4 5; do
       git add $here && git commit -qm "pointmaze sweep (revision 1): backed up $what" -- $here >> "$log" 2>&1 && break
