@@ -108,6 +108,9 @@ def main() -> None:
         return
     d = paired_lengths(args.sweep, args.layout)
     wide = d.pivot_table(index=["run", "seed"], columns="configuration", values="length")
+    if "Local_SAC" not in wide.columns:
+        print("\nlengths not paired: no finished Local (SAC) run on this layout yet")
+        return
     split = d.drop_duplicates(["run", "seed"]).set_index(["run", "seed"])["nearest is worse"]
     for config in (c for c in wide.columns if c != "Local_SAC"):
         diff = (wide[config] - wide["Local_SAC"]).rename(f"{config} - Local_SAC")
