@@ -139,6 +139,9 @@ def test_a_trial_task_changes_the_named_settings_on_the_batch_the_env_and_the_bt
     lenient = registry.task("pushbox-v1-trial:backward_reward=0")
     assert lenient.backward_value == 0.0 and lenient.failure_reward == -1.0
     assert registry.task("pushbox-v1").backward_value == -1.0
+    longer = registry.task("pushbox-v1-trial:gamma=0.998,time_limit=300")
+    assert longer.gamma == 0.998 and longer.env_kwargs["config"].time_limit == 300
+    assert "discount 0.998" in longer.description and registry.task("pushbox-v1").gamma == 0.99
 
 
 def test_a_bad_trial_setting_is_one_line_naming_it():
@@ -149,6 +152,8 @@ def test_a_bad_trial_setting_is_one_line_naming_it():
         "half_size=nan": "not finite",
         "box_side=0.8": "agents would start inside it",
         "backward_reward=never": "backward_reward='never': not a float",
+        "gamma=1": "the discount must lie in (0, 1)",
+        "gamma=soon": "gamma='soon': not a float",
     }
     for variant, message in cases.items():
         with pytest.raises(PluginError, match=re.escape(message)):

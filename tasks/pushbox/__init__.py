@@ -117,6 +117,7 @@ def pushbox(
     description: str = "MuJoCo push-box (Section V): Move To -> Push, Table I rewards",
     env_kwargs: dict | None = None,
     backward_reward: float | None = None,
+    gamma: float = 0.99,
 ) -> EnvTask:
     return EnvTask(
         name=name,
@@ -134,17 +135,23 @@ def pushbox(
         paper_steps_per_step=config.paper_steps_per_step,
         env_kwargs=env_kwargs or {},
         backward_reward=backward_reward,
+        gamma=gamma,
     )
 
 
 def pushbox_v1(
-    config: PushBoxV1Config = V1, name: str = "pushbox-v1", backward_reward: float | None = None
+    config: PushBoxV1Config = V1,
+    name: str = "pushbox-v1",
+    backward_reward: float | None = None,
+    gamma: float = 0.99,
 ) -> EnvTask:
     """PushBox-v1 (btbench.tasks.pushbox.v1): the agent never starts near the box, the box
     rotates, a goal rectangle on a random edge, episodes about as long as the paper's."""
     changed = "" if config == V1 else f" with {v1_changes(config)}"
     if backward_reward is not None:
         changed += f", backward crossings {backward_reward:g}"
+    if gamma != 0.99:
+        changed += f", discount {gamma:g}"
     return pushbox(
         config,
         name=name,
@@ -153,25 +160,41 @@ def pushbox_v1(
         "Move To -> Push",
         env_kwargs=None if config == V1 else {"config": config},
         backward_reward=backward_reward,
+        gamma=gamma,
     )
+
+
+# Settings of the task rather than of the scene: the backward crossing's reward
+# (EnvTask.backward_reward) and the discount per decision (EnvTask.gamma, which every
+# learner trains with).
+_TASK_SETTINGS = ("backward_reward", "gamma")
 
 
 def pushbox_v1_trial(variant: str) -> EnvTask:
     """The `pushbox-v1-trial` family: PushBox-v1 with settings changed, e.g.
     `pushbox-v1-trial:yaw_damping=0.5,goal_width=3`, so that a calibration trial runs from main
     and its task name records what it changed (results/calibration/pushbox-v1.md).
-    `backward_reward=R` is a setting of the task, not of the scene (EnvTask.backward_reward)."""
+    `backward_reward=R` and `gamma=G` are settings of the task, not of the scene."""
     pairs = variant.split(",")
-    backward = [p for p in pairs if p.partition("=")[0].strip() == "backward_reward"]
-    rest = ",".join(p for p in pairs if p not in backward)
-    reward = None
-    if backward:
-        reward = float(setting_value("backward_reward", backward[-1].partition("=")[2], 0.0))
+    task_pairs = [p for p in pairs if p.partition("=")[0].strip() in _TASK_SETTINGS]
+    rest = ",".join(p for p in pairs if p not in task_pairs)
+    settings: dict[str, float] = {}
+    for pair in task_pairs:
+        name, _, text = pair.partition("=")
+        settings[name.strip()] = float(setting_value(name.strip(), text, 0.0))
+    gamma = settings.get("gamma", 0.99)
+    if not 0.0 < gamma < 1.0:
+        raise ValueError(f"gamma={gamma:g}: the discount must lie in (0, 1)")
     config = v1_trial_config(rest) if rest else V1
-    return pushbox_v1(config, name=f"pushbox-v1-trial:{variant}", backward_reward=reward)
+    return pushbox_v1(
+        config,
+        name=f"pushbox-v1-trial:{variant}",
+        backward_reward=settings.get("backward_reward"),
+        gamma=gamma,
+    )
 
 
-pushbox_v1_trial.variants = (*V1_SETTINGS, "backward_reward")
+pushbox_v1_trial.variants = (*V1_SETTINGS, *_TASK_SETTINGS)
 pushbox_v1_trial.variant_help = (
     "PushBox-v1 with settings changed for a calibration trial, variant name=value[,name=value] "
     f"over: {', '.join(pushbox_v1_trial.variants)}"
