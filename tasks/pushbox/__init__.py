@@ -117,7 +117,7 @@ def pushbox(
     description: str = "MuJoCo push-box (Section V): Move To -> Push, Table I rewards",
     env_kwargs: dict | None = None,
     backward_reward: float | None = None,
-    gamma: float = 0.99,
+    gamma: float = EnvTask.gamma,
 ) -> EnvTask:
     return EnvTask(
         name=name,
@@ -143,14 +143,14 @@ def pushbox_v1(
     config: PushBoxV1Config = V1,
     name: str = "pushbox-v1",
     backward_reward: float | None = None,
-    gamma: float = 0.99,
+    gamma: float = EnvTask.gamma,
 ) -> EnvTask:
     """PushBox-v1 (btbench.tasks.pushbox.v1): the agent never starts near the box, the box
     rotates, a goal rectangle on a random edge, episodes about as long as the paper's."""
     changed = "" if config == V1 else f" with {v1_changes(config)}"
     if backward_reward is not None:
         changed += f", backward crossings {backward_reward:g}"
-    if gamma != 0.99:
+    if gamma != EnvTask.gamma:
         changed += f", discount {gamma:g}"
     return pushbox(
         config,
@@ -182,7 +182,7 @@ def pushbox_v1_trial(variant: str) -> EnvTask:
     for pair in task_pairs:
         name, _, text = pair.partition("=")
         settings[name.strip()] = float(setting_value(name.strip(), text, 0.0))
-    gamma = settings.get("gamma", 0.99)
+    gamma = settings.get("gamma", EnvTask.gamma)
     if not 0.0 < gamma < 1.0:
         raise ValueError(f"gamma={gamma:g}: the discount must lie in (0, 1)")
     config = v1_trial_config(rest) if rest else V1
