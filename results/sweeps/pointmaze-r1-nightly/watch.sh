@@ -23,7 +23,7 @@ while true; do
         ../../.venv/bin/python pointmaze_door_values.py "$live" "$layout" --episodes 2>&1
       }) > $here/doors-$layout.txt
     done
-    what=$(echo "$rows" | awk -F' [|] ' '{printf "%s%s %s %s", (NR > 1 ? "; " : ""), $1, $2, $3}' | sed 's/^| //')
+    what=$(echo "$rows" | awk -F' [|] ' '{sub(/^[|] /, "", $1); printf "%s%s %s %s", (NR > 1 ? "; " : ""), $1, $2, $3}')
     for _ in 1 2 3 4 5; do
       git add $here && git commit -qm "pointmaze sweep (revision 1): backed up $what" -- $here >> "$log" 2>&1 && break
       sleep 20
