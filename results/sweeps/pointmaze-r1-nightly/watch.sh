@@ -3,8 +3,10 @@
 # two `btbench run` processes; see README.md): every 2 min, each seed group that finished and
 # is not yet in README.md gets its row there, the sweep is copied here with copy_sweep.py
 # --single-final-probes, the layout's door values are written to doors-LAYOUT.txt, and this
-# folder is committed.
-#   setsid nohup results/sweeps/pointmaze-r1-nightly/watch.sh > /dev/null 2>&1 < /dev/null &
+# folder is committed. The door values come from the live folder's raw probes, which a new
+# machine's restored folder lacks: a session there sets DOORS_SUFFIX (e.g. -s2) so that it
+# writes doors-LAYOUT-s2.txt (its own runs' values) and keeps the earlier machine's file.
+#   DOORS_SUFFIX=-s2 setsid nohup results/sweeps/pointmaze-r1-nightly/watch.sh > /dev/null 2>&1 < /dev/null &
 set -u
 cd "$(dirname "$0")/../../.."
 live=${LIVE:-/work/runs/pointmaze-r1-nightly}
@@ -21,7 +23,7 @@ while true; do
         echo "# python results/calibration/pointmaze_door_values.py $live $layout --episodes"
         echo "# $(date -u '+%F %H:%M') UTC, main at $(git rev-parse --short HEAD); $layout's finished groups"
         ../../.venv/bin/python pointmaze_door_values.py "$live" "$layout" --episodes 2>&1
-      }) > $here/doors-$layout.txt
+      }) > $here/doors-$layout${DOORS_SUFFIX:-}.txt
     done
     what=$(echo "$rows" | awk -F' [|] ' '{sub(/^[|] /, "", $1); printf "%s%s %s %s", (NR > 1 ? "; " : ""), $1, $2, $3}')
     for _ in 1 2 3 4 5; do
