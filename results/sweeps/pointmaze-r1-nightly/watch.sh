@@ -4,9 +4,9 @@
 # is not yet in README.md gets its row there, the sweep is copied here with copy_sweep.py
 # --single-final-probes, the layout's door values are written to doors-LAYOUT.txt, and this
 # folder is committed. The door values come from the live folder's raw probes, which a new
-# machine's restored folder lacks: a session there sets DOORS_SUFFIX (e.g. -s2) so that it
-# writes doors-LAYOUT-s2.txt (its own runs' values) and keeps the earlier machine's file.
-#   DOORS_SUFFIX=-s2 setsid nohup results/sweeps/pointmaze-r1-nightly/watch.sh > /dev/null 2>&1 < /dev/null &
+# machine's restored folder lacks: a session there sets DOORS_SUFFIX (e.g. -machine3) so that
+# it writes doors-LAYOUT-machine3.txt (its own runs' values) and keeps the earlier machine's file.
+#   DOORS_SUFFIX=-machine3 setsid nohup results/sweeps/pointmaze-r1-nightly/watch.sh > /dev/null 2>&1 < /dev/null &
 set -u
 cd "$(dirname "$0")/../../.."
 live=${LIVE:-/work/runs/pointmaze-r1-nightly}
